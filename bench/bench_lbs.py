@@ -1,0 +1,61 @@
+"""LBS forward+backward timing for batch 1 and 64 on each available model.
+
+Usage: python bench/bench_lbs.py   (appends to bench/results/lbs.txt)
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+import torch
+
+from bodymodels import BodyModel, ModelNotFoundError, load_model
+
+
+def time_fn(fn, repeats: int = 20) -> float:
+    fn()
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    return (time.perf_counter() - t0) / repeats
+
+
+def main() -> None:
+    lines = [
+        f"# {datetime.now(UTC).isoformat(timespec='seconds')} {platform.processor() or platform.machine()} "
+        f"threads={torch.get_num_threads()} torch={torch.__version__}"
+    ]
+    for spec in ("builtin_human", "builtin_quadruped", "smpl", "smal"):
+        try:
+            model = BodyModel(load_model(spec))
+        except (ModelNotFoundError, FileNotFoundError):
+            continue
+        for b in (1, 64):
+            betas = torch.zeros(b, model.num_betas, requires_grad=True)
+            pose = (torch.randn(b, model.num_joints, 3) * 0.2).requires_grad_(True)
+
+            def fwd(model=model, betas=betas, pose=pose):
+                with torch.no_grad():
+                    model(betas, pose)
+
+            def fwd_bwd(model=model, betas=betas, pose=pose):
+                model(betas, pose).vertices.sum().backward()
+
+            f, fb = time_fn(fwd), time_fn(fwd_bwd)
+            lines.append(
+                f"{spec:18s} V={model.num_vertices:5d} J={model.num_joints:2d} B={b:3d}  "
+                f"forward {f * 1e3:8.2f} ms  forward+backward {fb * 1e3:8.2f} ms"
+            )
+    text = "\n".join(lines)
+    print(text)
+    out = Path(__file__).parent / "results" / "lbs.txt"
+    out.parent.mkdir(exist_ok=True)
+    with out.open("a") as fh:
+        fh.write(text + "\n")
+
+
+if __name__ == "__main__":
+    main()

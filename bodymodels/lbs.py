@@ -1,0 +1,158 @@
+"""Linear blend skinning as pure functions — the one LBS path of every DeMR body model.
+
+Shapes: ``B`` batch, ``V`` vertices, ``J`` joints, ``S`` shape components, ``K`` keypoints.
+All coordinates are metres in the model's body frame (+Y up, facing +Z, subject's left +X)
+unless a global transform has been applied. Every function is differentiable in its tensor
+inputs and works in float32 and float64.
+"""
+
+from __future__ import annotations
+
+import torch
+
+__all__ = [
+    "blend_shapes",
+    "pose_features",
+    "regress_joints",
+    "forward_kinematics",
+    "skin",
+    "lbs",
+]
+
+
+def blend_shapes(betas: torch.Tensor, shapedirs: torch.Tensor) -> torch.Tensor:
+    """Shape offsets.
+
+    Args:
+        betas: (B,S') shape coefficients; ``S' <= S`` uses the first ``S'`` components.
+        shapedirs: (V,3,S) metres per unit coefficient.
+
+    Returns:
+        (B,V,3) vertex offsets, metres.
+    """
+    s = betas.shape[-1]
+    if s > shapedirs.shape[-1]:
+        raise ValueError(f"betas have {s} components but the model has {shapedirs.shape[-1]}")
+    return torch.einsum("bs,vcs->bvc", betas, shapedirs[..., :s])
+
+
+def pose_features(rotmats: torch.Tensor) -> torch.Tensor:
+    """SMPL pose-corrective features ``(R_j - I)`` for joints 1..J-1, flattened.
+
+    Args:
+        rotmats: (B,J,3,3) local joint rotations.
+
+    Returns:
+        (B, 9(J-1)) features, row-major per joint.
+    """
+    eye = torch.eye(3, dtype=rotmats.dtype, device=rotmats.device)
+    return (rotmats[:, 1:] - eye).reshape(rotmats.shape[0], -1)
+
+
+def regress_joints(vertices: torch.Tensor, j_regressor: torch.Tensor) -> torch.Tensor:
+    """Joints as linear combinations of vertices.
+
+    Args:
+        vertices: (B,V,3).
+        j_regressor: (J,V) dense or sparse COO/CSR tensor.
+
+    Returns:
+        (B,J,3).
+    """
+    if j_regressor.is_sparse or j_regressor.layout == torch.sparse_csr:
+        b, v, _ = vertices.shape
+        flat = vertices.permute(1, 0, 2).reshape(v, b * 3)
+        out = torch.sparse.mm(j_regressor, flat)
+        return out.reshape(-1, b, 3).permute(1, 0, 2)
+    return torch.einsum("jv,bvc->bjc", j_regressor, vertices)
+
+
+def forward_kinematics(
+    rotmats: torch.Tensor, rest_joints: torch.Tensor, parents: list[int] | torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Compose local joint rotations along the kinematic tree.
+
+    Args:
+        rotmats: (B,J,3,3) rotation of each joint relative to its parent (joint 0: global).
+        rest_joints: (B,J,3) joint locations in the rest pose, metres.
+        parents: (J,) parent index per joint, ``parents[0] == -1`` and ``parents[j] < j``.
+
+    Returns:
+        posed_joints: (B,J,3) joint locations after posing.
+        rel_transforms: (B,J,4,4) transforms mapping rest-pose points to posed points for
+            each joint's rigid part (``G_j · G_j(rest)^{-1}``), as used by skinning.
+    """
+    parents = [int(p) for p in (parents.tolist() if torch.is_tensor(parents) else parents)]
+    b, j = rest_joints.shape[:2]
+    rel = rest_joints.clone()
+    rel[:, 1:] = rest_joints[:, 1:] - rest_joints[:, parents[1:]]
+    local = _homogeneous(rotmats, rel)  # (B,J,4,4)
+    chain = [local[:, 0]]
+    for i in range(1, j):
+        chain.append(chain[parents[i]] @ local[:, i])
+    world = torch.stack(chain, dim=1)  # (B,J,4,4)
+    posed_joints = world[:, :, :3, 3]
+    # subtract the rotated rest joint so the transform acts on rest-pose coordinates
+    offset = torch.einsum("bjik,bjk->bji", world[:, :, :3, :3], rest_joints)
+    rel_transforms = world.clone()
+    rel_transforms[:, :, :3, 3] = posed_joints - offset
+    return posed_joints, rel_transforms
+
+
+def _homogeneous(r: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """(…,3,3) and (…,3) -> (…,4,4) rigid transforms."""
+    top = torch.cat([r, t[..., None]], dim=-1)
+    bottom = torch.zeros_like(top[..., :1, :])
+    bottom[..., 0, 3] = 1
+    return torch.cat([top, bottom], dim=-2)
+
+
+def skin(
+    vertices: torch.Tensor, weights: torch.Tensor, rel_transforms: torch.Tensor
+) -> torch.Tensor:
+    """Linear blend skinning of rest-pose vertices.
+
+    Args:
+        vertices: (B,V,3) rest-pose (shaped, pose-corrected) vertices.
+        weights: (V,J) skinning weights, rows summing to 1.
+        rel_transforms: (B,J,4,4) from :func:`forward_kinematics`.
+
+    Returns:
+        (B,V,3) posed vertices.
+    """
+    t = torch.einsum("vj,bjmn->bvmn", weights, rel_transforms[:, :, :3, :])  # (B,V,3,4)
+    return torch.einsum("bvmn,bvn->bvm", t[..., :3], vertices) + t[..., 3]
+
+
+def lbs(
+    betas: torch.Tensor,
+    rotmats: torch.Tensor,
+    v_template: torch.Tensor,
+    shapedirs: torch.Tensor,
+    j_regressor: torch.Tensor,
+    weights: torch.Tensor,
+    parents: list[int] | torch.Tensor,
+    posedirs: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Full SMPL-style body: shape blend, joint regression, pose correctives, FK, skinning.
+
+    Args:
+        betas: (B,S') shape coefficients.
+        rotmats: (B,J,3,3) local joint rotations (joint 0 = global orientation).
+        v_template: (V,3) template vertices, metres.
+        shapedirs: (V,3,S) shape basis.
+        j_regressor: (J,V) joint regressor (dense or sparse).
+        weights: (V,J) skinning weights.
+        parents: (J,) kinematic tree.
+        posedirs: optional (V,3,9(J-1)) pose-corrective basis.
+
+    Returns:
+        vertices: (B,V,3) posed vertices (no translation applied).
+        joints: (B,J,3) posed joints.
+    """
+    v_shaped = v_template[None] + blend_shapes(betas, shapedirs)
+    rest_joints = regress_joints(v_shaped, j_regressor)
+    if posedirs is not None:
+        v_shaped = v_shaped + torch.einsum("bp,vcp->bvc", pose_features(rotmats), posedirs)
+    joints, rel = forward_kinematics(rotmats, rest_joints, parents)
+    return skin(v_shaped, weights, rel), joints

@@ -1,0 +1,166 @@
+"""``BodyModel``: a thin ``nn.Module`` over the pure LBS functions, for every body model."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import torch
+from torch import nn
+
+from bodymodels.data import BodyModelData
+from bodymodels.layouts import get_layout
+from bodymodels.lbs import lbs
+from bodymodels.rotations import to_rotation_matrix
+
+__all__ = ["BodyModel", "BodyModelOutput"]
+
+
+@dataclass
+class BodyModelOutput:
+    """Posed body, metres, in the frame of ``transl`` (body frame rotated by the root pose).
+
+    Attributes:
+        vertices: (B,V,3) posed, translated vertices.
+        joints: (B,J,3) posed, translated joints.
+        model: the model that produced it (to regress keypoints lazily).
+    """
+
+    vertices: torch.Tensor
+    joints: torch.Tensor
+    model: BodyModel
+
+    def keypoints(self, layout: str) -> torch.Tensor:
+        """(B,K,3) 3D keypoints of ``layout``; undefined keypoints are zero (see
+        :meth:`BodyModel.keypoint_defined`)."""
+        return self.model.regress_keypoints(self.vertices, self.joints, layout)
+
+
+class BodyModel(nn.Module):
+    """Parametric body (SMPL, SMAL, or a built-in model) in one LBS implementation.
+
+    Args:
+        data: the model record.
+        dtype: float32 or float64 buffers.
+    """
+
+    def __init__(self, data: BodyModelData, dtype: torch.dtype = torch.float32) -> None:
+        super().__init__()
+        self.data = data
+        self.name = data.name
+        self.kind = data.kind
+        self.body_class = data.body_class
+        self.joint_names = list(data.joint_names)
+        self.parents = [int(p) for p in data.parents]
+
+        def buf(name: str, arr: np.ndarray) -> None:
+            self.register_buffer(
+                name, torch.as_tensor(np.asarray(arr), dtype=dtype), persistent=False
+            )
+
+        buf("v_template", data.v_template)
+        buf("shapedirs", data.shapedirs)
+        buf("weights", data.weights)
+        jreg = data.j_regressor.toarray() if sp.issparse(data.j_regressor) else data.j_regressor
+        buf("j_regressor", jreg)
+        if data.posedirs is not None:
+            buf("posedirs", data.posedirs)
+        else:
+            self.posedirs = None
+        frame = np.eye(3) if data.frame_rotation is None else np.asarray(data.frame_rotation)
+        self._has_frame = not np.allclose(frame, np.eye(3))
+        buf("frame_rotation", frame)
+        self.register_buffer(
+            "faces", torch.as_tensor(data.faces, dtype=torch.long), persistent=False
+        )
+        self._kp_layouts = sorted(data.keypoint_regressors)
+        for lay, (jw, vw) in data.keypoint_regressors.items():
+            buf(f"kp_{lay}_jw", jw)
+            vw_t = torch.as_tensor(np.asarray(vw), dtype=dtype)
+            self.register_buffer(f"kp_{lay}_vw", vw_t, persistent=False)
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def num_joints(self) -> int:
+        """``J``."""
+        return len(self.parents)
+
+    @property
+    def num_betas(self) -> int:
+        """``S``, the number of shape components."""
+        return int(self.shapedirs.shape[-1])
+
+    @property
+    def num_vertices(self) -> int:
+        """``V``."""
+        return int(self.v_template.shape[0])
+
+    @property
+    def layouts(self) -> list[str]:
+        """Keypoint layouts this model can regress."""
+        return list(self._kp_layouts)
+
+    def keypoint_defined(self, layout: str) -> torch.Tensor:
+        """(K,) bool: keypoints of ``layout`` that this model defines."""
+        jw, vw = self._kp_buffers(layout)
+        return (jw.abs().sum(1) + vw.abs().sum(1)) > 0
+
+    def _kp_buffers(self, layout: str) -> tuple[torch.Tensor, torch.Tensor]:
+        if layout not in self._kp_layouts:
+            get_layout(layout)  # raises for an unknown name
+            raise KeyError(
+                f"model {self.name!r} has no regressor for layout {layout!r}; "
+                f"it has {self._kp_layouts}"
+            )
+        return getattr(self, f"kp_{layout}_jw"), getattr(self, f"kp_{layout}_vw")
+
+    # ------------------------------------------------------------------ forward
+    def forward(
+        self,
+        betas: torch.Tensor | None = None,
+        pose: torch.Tensor | None = None,
+        transl: torch.Tensor | None = None,
+        batch_size: int | None = None,
+    ) -> BodyModelOutput:
+        """Pose and shape the body.
+
+        Args:
+            betas: (B,S') shape coefficients, ``S' <= S``; zeros when omitted.
+            pose: (B,J,3) axis-angle radians, (B,3J) flat, (B,J,6) 6D, or (B,J,3,3) matrices;
+                joint 0 is the global orientation of the body frame. Identity when omitted.
+            transl: (B,3) metres, added to every vertex and joint; zeros when omitted.
+            batch_size: ``B`` when all of the above are omitted.
+
+        Returns:
+            :class:`BodyModelOutput` with vertices (B,V,3) and joints (B,J,3).
+        """
+        ref = next((t for t in (betas, pose, transl) if t is not None), None)
+        b = ref.shape[0] if ref is not None else (batch_size or 1)
+        dtype, device = self.v_template.dtype, self.v_template.device
+        if betas is None:
+            betas = torch.zeros(b, self.num_betas, dtype=dtype, device=device)
+        if pose is None:
+            rotmats = torch.eye(3, dtype=dtype, device=device).expand(b, self.num_joints, 3, 3)
+        else:
+            rotmats = to_rotation_matrix(pose.to(dtype), self.num_joints)
+        if self._has_frame:  # native rest frame -> DeMR body frame, composed into the root
+            rotmats = torch.cat([(rotmats[:, :1] @ self.frame_rotation), rotmats[:, 1:]], dim=1)
+        for name, t in (("betas", betas), ("pose", rotmats), ("transl", transl)):
+            if t is not None and t.shape[0] != b:
+                raise ValueError(f"{name} has batch size {t.shape[0]}, expected {b}")
+        verts, joints = lbs(
+            betas.to(dtype), rotmats.to(dtype), self.v_template, self.shapedirs,
+            self.j_regressor, self.weights, self.parents, self.posedirs,
+        )  # fmt: skip
+        if transl is not None:
+            verts = verts + transl[:, None].to(dtype)
+            joints = joints + transl[:, None].to(dtype)
+        return BodyModelOutput(verts, joints, self)
+
+    def regress_keypoints(
+        self, vertices: torch.Tensor, joints: torch.Tensor, layout: str
+    ) -> torch.Tensor:
+        """(B,V,3), (B,J,3) posed body -> (B,K,3) keypoints of ``layout``."""
+        jw, vw = self._kp_buffers(layout)
+        return torch.einsum("kj,bjc->bkc", jw, joints) + torch.einsum("kv,bvc->bkc", vw, vertices)

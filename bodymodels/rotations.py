@@ -1,0 +1,163 @@
+"""Rotation conversions: the one rotations module of DeMR, with pinned conventions.
+
+Conventions (pinned by ``tests/test_rotations.py``):
+- A rotation matrix ``R`` acts on column vectors: ``x' = R @ x``.
+- Axis-angle ``r`` (…,3): unit axis ``r/|r|`` times angle ``|r|`` in radians, right-handed
+  (counter-clockwise looking down the axis toward the origin), as in SMPL/SMAL pose vectors.
+- 6D (…,6): the first two *columns* of ``R`` concatenated, ``[R[:,0], R[:,1]]`` (Zhou et al.
+  2019); decoding uses Gram–Schmidt, so any 6D vector with independent halves is valid.
+- Quaternions (…,4) are ``(w, x, y, z)``, scalar first, unit norm.
+
+All functions are batched over leading dimensions, differentiable, and keep dtype/device.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+__all__ = [
+    "axis_angle_to_matrix",
+    "matrix_to_axis_angle",
+    "rot6d_to_matrix",
+    "matrix_to_rot6d",
+    "quaternion_to_matrix",
+    "matrix_to_quaternion",
+    "to_rotation_matrix",
+]
+
+_SMALL_ANGLE = 1e-4  # rad; below this the Taylor series of sin/cos terms is used
+
+
+def _skew(v: torch.Tensor) -> torch.Tensor:
+    """Cross-product matrix ``[v]_x`` of ``v`` (…,3) -> (…,3,3)."""
+    x, y, z = v.unbind(-1)
+    o = torch.zeros_like(x)
+    return torch.stack([o, -z, y, z, o, -x, -y, x, o], dim=-1).reshape(*v.shape[:-1], 3, 3)
+
+
+def axis_angle_to_matrix(axis_angle: torch.Tensor) -> torch.Tensor:
+    """Rodrigues' formula.
+
+    Args:
+        axis_angle: (…,3) rotation vectors, radians.
+
+    Returns:
+        (…,3,3) rotation matrices. Smooth (and with finite gradients) at zero angle.
+    """
+    theta2 = (axis_angle * axis_angle).sum(-1, keepdim=True)  # (…,1)
+    small = theta2 < _SMALL_ANGLE**2
+    theta2_safe = torch.where(small, torch.ones_like(theta2), theta2)
+    theta = theta2_safe.sqrt()
+    # a = sin(t)/t, b = (1-cos(t))/t^2 with Taylor expansions near zero
+    a = torch.where(small, 1 - theta2 / 6, torch.sin(theta) / theta)
+    b = torch.where(small, 0.5 - theta2 / 24, (1 - torch.cos(theta)) / theta2_safe)
+    k = _skew(axis_angle)
+    eye = torch.eye(3, dtype=axis_angle.dtype, device=axis_angle.device).expand_as(k)
+    return eye + a[..., None] * k + b[..., None] * (k @ k)
+
+
+def quaternion_to_matrix(q: torch.Tensor) -> torch.Tensor:
+    """(…,4) quaternions ``(w,x,y,z)`` (normalised here) -> (…,3,3) rotation matrices."""
+    q = F.normalize(q, dim=-1)
+    w, x, y, z = q.unbind(-1)
+    m = [
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    ]  # fmt: skip
+    return torch.stack(m, dim=-1).reshape(*q.shape[:-1], 3, 3)
+
+
+def matrix_to_quaternion(matrix: torch.Tensor) -> torch.Tensor:
+    """(…,3,3) rotation matrices -> (…,4) unit quaternions ``(w,x,y,z)`` with ``w >= 0``.
+
+    Uses the numerically best of the four Shepperd branches per element.
+    """
+    m = matrix
+    m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
+    # 4*q_i^2 for each component, clamped for safety
+    q_abs2 = torch.stack(
+        [1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1
+    )
+    q_abs = torch.sqrt(q_abs2.clamp_min(1e-12))
+    m21_12 = m[..., 2, 1] - m[..., 1, 2]
+    m02_20 = m[..., 0, 2] - m[..., 2, 0]
+    m10_01 = m[..., 1, 0] - m[..., 0, 1]
+    m10p01 = m[..., 1, 0] + m[..., 0, 1]
+    m02p20 = m[..., 0, 2] + m[..., 2, 0]
+    m21p12 = m[..., 2, 1] + m[..., 1, 2]
+    cands = torch.stack(
+        [
+            torch.stack([q_abs[..., 0] ** 2, m21_12, m02_20, m10_01], -1),
+            torch.stack([m21_12, q_abs[..., 1] ** 2, m10p01, m02p20], -1),
+            torch.stack([m02_20, m10p01, q_abs[..., 2] ** 2, m21p12], -1),
+            torch.stack([m10_01, m02p20, m21p12, q_abs[..., 3] ** 2], -1),
+        ],
+        dim=-2,
+    ) / (2 * q_abs[..., None])
+    best = q_abs.argmax(-1)
+    q = torch.gather(cands, -2, best[..., None, None].expand(*best.shape, 1, 4)).squeeze(-2)
+    q = F.normalize(q, dim=-1)
+    return torch.where(q[..., :1] < 0, -q, q)
+
+
+def matrix_to_axis_angle(matrix: torch.Tensor) -> torch.Tensor:
+    """(…,3,3) rotation matrices -> (…,3) axis-angle with angle in ``[0, π]``.
+
+    At exactly π the axis sign is ambiguous; the quaternion branch picks one consistently.
+    """
+    q = matrix_to_quaternion(matrix)
+    w = q[..., :1]
+    xyz = q[..., 1:]
+    s = xyz.norm(dim=-1, keepdim=True)
+    angle = 2 * torch.atan2(s, w)
+    small = s < 1e-6
+    w_safe = w.clamp_min(1e-6)
+    # angle/s -> (2/w)(1 - s^2/(3w^2)) as s -> 0 (w >= 0 after matrix_to_quaternion)
+    series = 2 / w_safe * (1 - s * s / (3 * w_safe * w_safe))
+    scale = torch.where(small, series, angle / torch.where(small, torch.ones_like(s), s))
+    return xyz * scale
+
+
+def rot6d_to_matrix(d6: torch.Tensor) -> torch.Tensor:
+    """(…,6) 6D representation ``[col0, col1]`` -> (…,3,3) via Gram–Schmidt."""
+    a1, a2 = d6[..., :3], d6[..., 3:]
+    b1 = F.normalize(a1, dim=-1)
+    b2 = F.normalize(a2 - (b1 * a2).sum(-1, keepdim=True) * b1, dim=-1)
+    b3 = torch.cross(b1, b2, dim=-1)
+    return torch.stack([b1, b2, b3], dim=-1)
+
+
+def matrix_to_rot6d(matrix: torch.Tensor) -> torch.Tensor:
+    """(…,3,3) -> (…,6): the first two columns ``[R[:,0], R[:,1]]``."""
+    return torch.cat([matrix[..., :, 0], matrix[..., :, 1]], dim=-1)
+
+
+def to_rotation_matrix(pose: torch.Tensor, num_joints: int) -> torch.Tensor:
+    """Accept a pose in any supported format and return rotation matrices.
+
+    Args:
+        pose: (B,J,3) axis-angle, (B,J*3) flat axis-angle, (B,J,6) 6D, or (B,J,3,3) matrices.
+        num_joints: expected ``J``.
+
+    Returns:
+        (B,J,3,3) rotation matrices.
+
+    Raises:
+        ValueError: when the shape matches none of the formats for ``num_joints`` joints.
+    """
+    shape = tuple(pose.shape)
+    if pose.dim() == 4 and shape[1:] == (num_joints, 3, 3):
+        return pose
+    if pose.dim() == 2 and shape[1] == 3 * num_joints:
+        pose = pose.reshape(shape[0], num_joints, 3)
+        shape = tuple(pose.shape)
+    if pose.dim() == 3 and shape[1] == num_joints and shape[2] == 3:
+        return axis_angle_to_matrix(pose)
+    if pose.dim() == 3 and shape[1] == num_joints and shape[2] == 6:
+        return rot6d_to_matrix(pose)
+    raise ValueError(
+        f"pose of shape {shape} is not (B,{num_joints},3) axis-angle, (B,{3 * num_joints}) flat "
+        f"axis-angle, (B,{num_joints},6) 6D, or (B,{num_joints},3,3) rotation matrices"
+    )
