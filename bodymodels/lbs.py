@@ -129,10 +129,11 @@ def lbs(
     rotmats: torch.Tensor,
     v_template: torch.Tensor,
     shapedirs: torch.Tensor,
-    j_regressor: torch.Tensor,
+    j_regressor: torch.Tensor | None,
     weights: torch.Tensor,
     parents: list[int] | torch.Tensor,
     posedirs: torch.Tensor | None = None,
+    rest_joints: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Full SMPL-style body: shape blend, joint regression, pose correctives, FK, skinning.
 
@@ -145,13 +146,17 @@ def lbs(
         weights: (V,J) skinning weights.
         parents: (J,) kinematic tree.
         posedirs: optional (V,3,9(J-1)) pose-corrective basis.
+        rest_joints: optional (B,J,3) shaped rest joints; when given, ``j_regressor`` is unused
+            and the vertex arrays may be any subset of the mesh (rows of ``v_template``,
+            ``shapedirs``, ``weights``, ``posedirs`` taken together).
 
     Returns:
         vertices: (B,V,3) posed vertices (no translation applied).
         joints: (B,J,3) posed joints.
     """
     v_shaped = v_template[None] + blend_shapes(betas, shapedirs)
-    rest_joints = regress_joints(v_shaped, j_regressor)
+    if rest_joints is None:
+        rest_joints = regress_joints(v_shaped, j_regressor)
     if posedirs is not None:
         v_shaped = v_shaped + torch.einsum("bp,vcp->bvc", pose_features(rotmats), posedirs)
     joints, rel = forward_kinematics(rotmats, rest_joints, parents)

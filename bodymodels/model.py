@@ -64,6 +64,9 @@ class BodyModel(nn.Module):
         buf("weights", data.weights)
         jreg = data.j_regressor.toarray() if sp.issparse(data.j_regressor) else data.j_regressor
         buf("j_regressor", jreg)
+        # joints are linear in betas: J(beta) = J_reg v_template + (J_reg shapedirs) beta
+        buf("j_template", jreg @ np.asarray(data.v_template, dtype=np.float64))
+        buf("j_shapedirs", np.einsum("jv,vcs->jcs", jreg, np.asarray(data.shapedirs, np.float64)))
         if data.posedirs is not None:
             buf("posedirs", data.posedirs)
         else:
@@ -79,6 +82,9 @@ class BodyModel(nn.Module):
             buf(f"kp_{lay}_jw", jw)
             vw_t = torch.as_tensor(np.asarray(vw), dtype=dtype)
             self.register_buffer(f"kp_{lay}_vw", vw_t, persistent=False)
+            vids = np.flatnonzero(np.abs(np.asarray(vw)).sum(0) > 0)
+            self.register_buffer(f"kp_{lay}_vids", torch.as_tensor(vids), persistent=False)
+            buf(f"kp_{lay}_vwsub", np.asarray(vw)[:, vids])
 
     # ------------------------------------------------------------------ properties
     @property
@@ -122,6 +128,7 @@ class BodyModel(nn.Module):
         pose: torch.Tensor | None = None,
         transl: torch.Tensor | None = None,
         batch_size: int | None = None,
+        vertex_ids: torch.Tensor | None = None,
     ) -> BodyModelOutput:
         """Pose and shape the body.
 
@@ -131,6 +138,8 @@ class BodyModel(nn.Module):
                 joint 0 is the global orientation of the body frame. Identity when omitted.
             transl: (B,3) metres, added to every vertex and joint; zeros when omitted.
             batch_size: ``B`` when all of the above are omitted.
+            vertex_ids: optional (V',) vertex indices: compute only these vertices (joints are
+                exact either way); ``out.vertices`` is then (B,V',3).
 
         Returns:
             :class:`BodyModelOutput` with vertices (B,V,3) and joints (B,J,3).
@@ -149,14 +158,41 @@ class BodyModel(nn.Module):
         for name, t in (("betas", betas), ("pose", rotmats), ("transl", transl)):
             if t is not None and t.shape[0] != b:
                 raise ValueError(f"{name} has batch size {t.shape[0]}, expected {b}")
+        betas = betas.to(dtype)
+        s = betas.shape[-1]
+        if s > self.num_betas:
+            raise ValueError(f"betas have {s} components but the model has {self.num_betas}")
+        rest_joints = self.j_template + torch.einsum("bs,jcs->bjc", betas, self.j_shapedirs[..., :s])
+        sel = (lambda t: t) if vertex_ids is None else (lambda t: t[vertex_ids])
         verts, joints = lbs(
-            betas.to(dtype), rotmats.to(dtype), self.v_template, self.shapedirs,
-            self.j_regressor, self.weights, self.parents, self.posedirs,
+            betas, rotmats, sel(self.v_template), sel(self.shapedirs), None, sel(self.weights),
+            self.parents, None if self.posedirs is None else sel(self.posedirs), rest_joints,
         )  # fmt: skip
         if transl is not None:
             verts = verts + transl[:, None].to(dtype)
             joints = joints + transl[:, None].to(dtype)
         return BodyModelOutput(verts, joints, self)
+
+    def keypoints(
+        self,
+        layout: str,
+        betas: torch.Tensor | None = None,
+        pose: torch.Tensor | None = None,
+        transl: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Fast path for keypoint-only fitting: skins only the vertices ``layout`` uses.
+
+        Args: as :meth:`forward`.
+
+        Returns:
+            keypoints (B,K,3) and joints (B,J,3), identical to the full forward's.
+        """
+        jw, _ = self._kp_buffers(layout)
+        vids = getattr(self, f"kp_{layout}_vids")
+        out = self.forward(betas, pose, transl, vertex_ids=vids)
+        kp = torch.einsum("kj,bjc->bkc", jw, out.joints)
+        kp = kp + torch.einsum("kv,bvc->bkc", getattr(self, f"kp_{layout}_vwsub"), out.vertices)
+        return kp, out.joints
 
     def regress_keypoints(
         self, vertices: torch.Tensor, joints: torch.Tensor, layout: str

@@ -50,3 +50,17 @@ def make_tiny_model(
 @pytest.fixture
 def tiny_model() -> BodyModelData:
     return make_tiny_model()
+
+
+def make_tiny_keypoint_model(seed: int = 0) -> BodyModelData:
+    """:func:`make_tiny_model` with a COCO-17 regressor (joints and single vertices)."""
+    d = make_tiny_model(num_joints=6, num_vertices=40, posedirs=False, seed=seed)
+    rng = np.random.default_rng(seed)
+    jw, vw = np.zeros((17, 6)), np.zeros((17, 40))
+    for k in range(17):
+        if k < 6:
+            jw[k, k] = 1.0
+        else:
+            vw[k, rng.integers(0, 40)] = 1.0
+    d.keypoint_regressors = {"coco17": (jw, vw)}
+    return d

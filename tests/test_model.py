@@ -63,6 +63,14 @@ def test_keypoints_regression_and_defined_mask():
     assert torch.allclose(kp[:, 0], out.joints[:, 2]) and torch.allclose(
         kp[:, 1], out.vertices[:, 5]
     )
+    fast, joints = m.keypoints("coco17", pose=torch.randn(2, 4, 3, dtype=torch.float64))
+    assert fast.shape == (2, 17, 3) and joints.shape == (2, 4, 3)
+    pose = torch.randn(3, 4, 3, dtype=torch.float64)
+    betas = torch.randn(3, 3, dtype=torch.float64)
+    full = m(betas, pose)
+    fast, joints = m.keypoints("coco17", betas, pose)
+    assert torch.allclose(fast, full.keypoints("coco17"), atol=1e-12)
+    assert torch.allclose(joints, full.joints, atol=1e-12)
     assert m.keypoint_defined("coco17").tolist() == [True, True] + [False] * 15
     with pytest.raises(KeyError, match="no regressor"):
         out.keypoints("mpii16")

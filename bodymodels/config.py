@@ -1,0 +1,124 @@
+"""Typed dataclass configs as the single source of truth for command-line options.
+
+Each config field carries its help text in ``field(metadata={"help": ...})``. From that,
+:func:`add_config_arguments` builds argparse options (``--field-name``, defaults shown in
+``--help``), :func:`config_from_args` reads them back, and :func:`save_config` /
+:func:`load_config` round-trip a config through JSON so a run can be repeated.
+
+Supported field types: ``bool``, ``int``, ``float``, ``str``, ``Optional`` of those, and
+``tuple[str, ...]`` / ``tuple[int, ...]`` / ``tuple[float, ...]`` (comma-separated on the CLI).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import types
+import typing
+from pathlib import Path
+from typing import Any, TypeVar
+
+from bodymodels.atomic import atomic_write_json
+
+__all__ = ["add_config_arguments", "config_from_args", "save_config", "load_config", "help_of"]
+
+T = TypeVar("T")
+
+
+def help_of(f: dataclasses.Field) -> str:
+    """The help text of a config field (its ``metadata['help']``)."""
+    return str(f.metadata.get("help", ""))
+
+
+def _base_type(tp: Any) -> tuple[Any, bool]:
+    """(underlying type, optional?) for ``X | None``."""
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        return args[0], True
+    return tp, False
+
+
+def _parser_for(tp: Any):
+    base, optional = _base_type(tp)
+    if typing.get_origin(base) is tuple:
+        item = typing.get_args(base)[0]
+
+        def parse_tuple(text: str) -> tuple:
+            return tuple(item(x.strip()) for x in text.split(",") if x.strip())
+
+        return parse_tuple
+    if optional:
+
+        def parse_opt(text: str):
+            return None if text.lower() in ("none", "") else base(text)
+
+        return parse_opt
+    return base
+
+
+def add_config_arguments(parser: argparse.ArgumentParser, cls: type, prefix: str = "") -> None:
+    """Add one ``--option`` per field of dataclass ``cls`` (nested dataclasses get a prefix)."""
+    hints = typing.get_type_hints(cls)
+    group = parser.add_argument_group(cls.__name__, (cls.__doc__ or "").strip().split("\n")[0])
+    for f in dataclasses.fields(cls):
+        tp = hints[f.name]
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        if dataclasses.is_dataclass(tp):
+            add_config_arguments(parser, tp, prefix=f"{prefix}{f.name}.")
+            continue
+        opt = "--" + (prefix + f.name).replace("_", "-").replace(".", "-")
+        dest = (prefix + f.name).replace(".", "__")
+        text = help_of(f) + " (default: %(default)s)"
+        if tp is bool:
+            group.add_argument(opt, dest=dest, default=default, help=text,
+                               action=argparse.BooleanOptionalAction)
+        else:
+            group.add_argument(opt, dest=dest, default=default, type=_parser_for(tp), help=text)
+
+
+def config_from_args(cls: type[T], args: argparse.Namespace, prefix: str = "") -> T:
+    """Build ``cls`` from parsed arguments produced by :func:`add_config_arguments`."""
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        tp = hints[f.name]
+        if dataclasses.is_dataclass(tp):
+            kwargs[f.name] = config_from_args(tp, args, prefix=f"{prefix}{f.name}.")
+        else:
+            kwargs[f.name] = getattr(args, (prefix + f.name).replace(".", "__"))
+    return cls(**kwargs)
+
+
+def save_config(path: str | Path, cfg: Any) -> None:
+    """Write a dataclass config as JSON (atomically)."""
+    atomic_write_json(path, dataclasses.asdict(cfg))
+
+
+def _from_dict(cls: type[T], d: dict[str, Any], where: str) -> T:
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(d) - names
+    if unknown:
+        raise ValueError(f"{where}: unknown option(s) {sorted(unknown)} for {cls.__name__}")
+    kwargs = {}
+    for k, v in d.items():
+        tp = hints[k]
+        if dataclasses.is_dataclass(tp):
+            kwargs[k] = _from_dict(tp, v, where)
+        elif typing.get_origin(_base_type(tp)[0]) is tuple and v is not None:
+            kwargs[k] = tuple(v)
+        else:
+            kwargs[k] = v
+    return cls(**kwargs)
+
+
+def load_config(path: str | Path, cls: type[T]) -> T:
+    """Read a JSON config written by :func:`save_config`; unknown keys are an error."""
+    path = Path(path)
+    try:
+        d = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: not a readable JSON config: {exc}") from exc
+    return _from_dict(cls, d, str(path))

@@ -1,0 +1,96 @@
+"""Typed configuration of the fitter: the single source of the CLI defaults.
+
+Loss weights: the keypoint term is a confidence-weighted mean of Geman–McClure residuals of
+pixel errors divided by the instance's bbox size, so the weights below are independent of image
+resolution. For reference, the DeMR paper trains its *regressor* with λ_f^h = 15 (human full
+keypoints), λ_f^a = 5 (animal full keypoints), λ_s = 0.1 (sub-keypoints), λ_sil = 0.0075
+(silhouette negative IoU) and λ_sh^a = 1e-5 (class-selective shape prior) on un-normalised
+pixel losses; SMPLify-X/SMALify stage weights are in ``shared/reference`` notes. The fitter's
+defaults were tuned on the synthetic recovery benchmark (``bench/bench_fit.py``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+__all__ = ["FitConfig", "LossWeights"]
+
+
+@dataclass
+class LossWeights:
+    """Weights of the objective terms (dimensionless; see module docstring)."""
+
+    keypoints: float = field(default=1.0, metadata={"help": "full-keypoint reprojection term"})
+    subkeypoints: float = field(
+        default=1.0, metadata={"help": "sub-keypoint term of the mimic (other-class) body"}
+    )
+    silhouette: float = field(default=0.02, metadata={"help": "silhouette negative IoU"})
+    shape_prior: float = field(
+        default=2e-5, metadata={"help": "class-selective shape prior (squared Mahalanobis)"}
+    )
+    pose_prior: float = field(
+        default=2e-4, metadata={"help": "pose prior (squared norm of local axis-angle, rad^2)"}
+    )
+    joint_limits: float = field(
+        default=1e-2, metadata={"help": "joint-limit penalty (squared hinge, rad^2)"}
+    )
+    temporal: float = field(
+        default=0.0, metadata={"help": "temporal smoothness of consecutive frames (sequences)"}
+    )
+
+
+@dataclass
+class FitConfig:
+    """Fitter schedule and options."""
+
+    weights: LossWeights = field(default_factory=LossWeights)
+    subkeypoint_setting: int = field(
+        default=10, metadata={"help": "sub-keypoint setting for the mimic body: 0, 6, 10 or 15"}
+    )
+    yaw_hypotheses: int = field(
+        default=8, metadata={"help": "initial orientations (yaw steps of 360/N degrees) tried"}
+    )
+    rigid_iterations: int = field(
+        default=40, metadata={"help": "iterations of the rigid stage (orientation, translation)"}
+    )
+    select_iterations: int = field(
+        default=40,
+        metadata={"help": "pose+shape iterations run on every hypothesis before choosing one"},
+    )
+    pose_iterations: int = field(
+        default=160, metadata={"help": "pose+shape iterations on the chosen hypothesis"}
+    )
+    silhouette_iterations: int = field(
+        default=60, metadata={"help": "pose+shape+silhouette iterations (when a mask is given)"}
+    )
+    mimic_iterations: int = field(
+        default=120, metadata={"help": "iterations fitting the mimic body (0 disables it)"}
+    )
+    lr_rigid: float = field(default=0.05, metadata={"help": "Adam step, rigid stage"})
+    lr_pose: float = field(default=0.02, metadata={"help": "Adam step, pose/shape stages"})
+    lr_silhouette: float = field(default=0.01, metadata={"help": "Adam step, silhouette stage"})
+    gmof_sigma: float = field(
+        default=0.1, metadata={"help": "Geman-McClure scale, fraction of the bbox size"}
+    )
+    min_keypoints: int = field(
+        default=4, metadata={"help": "fewest visible keypoints for a fit (else a failure record)"}
+    )
+    focal_factor: float = field(
+        default=1.5, metadata={"help": "focal length as a multiple of the longer image side"}
+    )
+    optimise_focal: bool = field(
+        default=False, metadata={"help": "also optimise the focal length (silhouette stage)"}
+    )
+    silhouette_resolution: int = field(
+        default=128, metadata={"help": "longer side in pixels of the silhouette crop grid"}
+    )
+    silhouette_sigma: float = field(
+        default=0.7, metadata={"help": "soft-silhouette blur in crop-grid pixels"}
+    )
+    convergence_window: int = field(
+        default=10, metadata={"help": "iterations between per-sample convergence checks"}
+    )
+    convergence_tol: float = field(
+        default=1e-3, metadata={"help": "relative loss improvement per window counted as progress"}
+    )
+    seed: int = field(default=0, metadata={"help": "random seed"})

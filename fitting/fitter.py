@@ -1,0 +1,424 @@
+"""The staged, batched SMPLify-style fitter.
+
+Stages, for ``B`` independent instances fitted together:
+
+1. **Rigid** — for each of ``N`` yaw hypotheses (the body upright, turned by ``360k/N``
+   degrees: facing the camera, side-on both ways, from behind…), a closed-form depth and
+   position from the spread of the torso keypoints, then Adam on root orientation and
+   translation against the torso/head keypoints. The hypotheses cover the front/back and
+   left/right flips that trap single-start fitters.
+2. **Select** — a short pose+shape fit of every hypothesis; each instance keeps its lowest
+   objective.
+3. **Pose + shape** — robust keypoints, class-selective shape prior, pose and joint-limit priors.
+4. **Silhouette** — the same plus the negative soft IoU, for instances with a mask.
+
+Instances never interact: every term is per instance, the optimiser is elementwise
+(:class:`fitting.optim.BatchedAdam`), and converged or failed instances are frozen.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from bodymodels.model import BodyModel
+from bodymodels.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from fitting.camera import BODY_TO_CAMERA, project_perspective
+from fitting.config import FitConfig
+from fitting.objective import keypoint_term, pose_l2, torso_weights
+from fitting.optim import BatchedAdam, ConvergenceTracker
+from fitting.problem import BodyParams, FitQuality, Observations
+from fitting.silhouette import CropGrid, hard_iou, make_crop_grid, silhouette_term
+
+__all__ = ["BodyFitter", "FitOutput", "yaw_hypotheses"]
+
+log = logging.getLogger(__name__)
+
+_MIN_DEPTH = 0.05  # metres: closest a body may be placed by the closed-form initialisation
+
+
+def yaw_hypotheses(n: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """(n,3,3) root rotations: upright, facing the camera, turned about the vertical by 360k/n°."""
+    out = []
+    for k in range(n):
+        yaw = 2 * math.pi * k / n
+        r = axis_angle_to_matrix(torch.tensor([0.0, yaw, 0.0], dtype=torch.float64))
+        out.append(r @ BODY_TO_CAMERA.double())
+    return torch.stack(out).to(dtype)
+
+
+@dataclass
+class FitOutput:
+    """Result of :meth:`BodyFitter.fit`.
+
+    Attributes:
+        params: fitted parameters, camera frame (failed instances keep their start values).
+        quality: one record per instance.
+        keypoints_2d: (B,K,2) projected model keypoints, pixels.
+        keypoints_3d: (B,K,3) model keypoints, camera frame, metres.
+        joints_3d: (B,J,3) joints, camera frame, metres.
+    """
+
+    params: BodyParams
+    quality: list[FitQuality]
+    keypoints_2d: torch.Tensor
+    keypoints_3d: torch.Tensor
+    joints_3d: torch.Tensor
+
+
+class _State:
+    """Free variables of ``N`` problems (leaf tensors, batch first)."""
+
+    def __init__(self, root_hyp, root_aa, body_aa, betas, txy, log_tz, log_f):
+        self.root_hyp = root_hyp
+        self.root_aa = root_aa
+        self.body_aa = body_aa
+        self.betas = betas
+        self.txy = txy
+        self.log_tz = log_tz
+        self.log_f = log_f
+
+    NAMES = ("root_aa", "body_aa", "betas", "txy", "log_tz", "log_f")
+
+    def leaves(self, names):
+        out = []
+        for n in names:
+            t = getattr(self, n).detach().clone().requires_grad_(True)
+            setattr(self, n, t)
+            out.append(t)
+        return out
+
+    def index(self, idx) -> _State:
+        return _State(*(getattr(self, n)[idx].detach().clone() for n in ("root_hyp",) + self.NAMES))
+
+    def assign(self, idx, other: _State) -> None:
+        for n in ("root_hyp",) + self.NAMES:
+            t = getattr(self, n).detach().clone()
+            t[idx] = getattr(other, n).detach()
+            setattr(self, n, t)
+
+    def rotations(self) -> torch.Tensor:
+        root = axis_angle_to_matrix(self.root_aa) @ self.root_hyp
+        body = axis_angle_to_matrix(self.body_aa)
+        return torch.cat([root[:, None], body], dim=1)
+
+    def transl(self) -> torch.Tensor:
+        return torch.cat([self.txy, self.log_tz.exp()], dim=-1)
+
+
+class BodyFitter:
+    """Fits one body model to batches of observations in one keypoint layout.
+
+    Args:
+        model: the body model (its ``frame_rotation``, if any, is handled by the model).
+        config: schedule and weights.
+        shape_prior: a class-selective prior (``priors.ClassShapePrior``) over this model's
+            betas, or None for a standard normal prior (betas ~ N(0, I)).
+        joint_limits: a ``priors.JointLimitPrior`` for this model's joints, or None.
+    """
+
+    def __init__(self, model: BodyModel, config: FitConfig | None = None, shape_prior=None,
+                 joint_limits=None) -> None:
+        self.model = model
+        self.config = config or FitConfig()
+        self.shape_prior = shape_prior
+        self.joint_limits = joint_limits
+        self.dtype = model.v_template.dtype
+
+    # ------------------------------------------------------------------ priors
+    def _shape_energy(self, betas: torch.Tensor, cls: torch.Tensor | None,
+                      probs: torch.Tensor | None) -> torch.Tensor:
+        if self.shape_prior is None:
+            return (betas * betas).sum(-1)
+        if probs is not None:
+            return self.shape_prior(betas, probs=probs)
+        idx = cls if cls is not None else torch.zeros(betas.shape[0], dtype=torch.long)
+        known = idx >= 0
+        e = self.shape_prior(betas, classes=idx.clamp_min(0))
+        if (~known).any():  # unknown class: the best-fitting class (a soft, data-driven choice)
+            e_all = self.shape_prior.energy_all(betas)
+            e = torch.where(known, e, e_all.min(-1).values)
+        return e
+
+    def _initial_betas(self, cls: torch.Tensor | None, n: int) -> torch.Tensor:
+        betas = torch.zeros(n, self.model.num_betas, dtype=self.dtype)
+        if self.shape_prior is None or cls is None:
+            return betas
+        means = _class_means(self.shape_prior).to(self.dtype)  # (C,S)
+        known = cls >= 0
+        betas[known] = means[cls[known]]
+        return betas
+
+    def _limit_energy(self, body_aa: torch.Tensor) -> torch.Tensor:
+        if self.joint_limits is None:
+            return torch.zeros(body_aa.shape[0], dtype=body_aa.dtype)
+        root = torch.zeros_like(body_aa[:, :1])
+        return self.joint_limits(torch.cat([root, body_aa], dim=1))
+
+    # ------------------------------------------------------------------ energy
+    def _energy(self, st: _State, tg: dict, kp_weight: torch.Tensor, *, priors: bool,
+                grid: CropGrid | None = None) -> tuple[torch.Tensor, dict]:
+        cfg, w = self.config, self.config.weights
+        rot, transl = st.rotations(), st.transl()
+        focal = st.log_f.exp()
+        if grid is None:
+            kp3d, _ = self.model.keypoints(tg["layout"], st.betas, rot, transl)
+        else:
+            out = self.model(st.betas, rot, transl)
+            kp3d = out.keypoints(tg["layout"])
+        px, _ = project_perspective(kp3d, focal, tg["principal"])
+        terms = {"keypoints": keypoint_term(px, tg["keypoints"], tg["confidence"] * kp_weight,
+                                            tg["scale"], cfg.gmof_sigma)}
+        total = w.keypoints * terms["keypoints"]
+        if priors:
+            terms["shape"] = self._shape_energy(st.betas, tg["class_index"], tg["class_probs"])
+            terms["pose"] = pose_l2(st.body_aa)
+            terms["limits"] = self._limit_energy(st.body_aa)
+            total = (total + w.shape_prior * terms["shape"] + w.pose_prior * terms["pose"]
+                     + w.joint_limits * terms["limits"])
+        if grid is not None:
+            vpx, depth = project_perspective(out.vertices, focal, tg["principal"])
+            terms["silhouette"] = silhouette_term(vpx, depth, self.model.faces, grid,
+                                                  cfg.silhouette_sigma)
+            total = total + w.silhouette * terms["silhouette"]
+        return total, terms
+
+    def _optimise(self, st: _State, tg: dict, names: tuple[str, ...], lr: float, iters: int,
+                  kp_weight: torch.Tensor, priors: bool, grid: CropGrid | None = None,
+                  lr_scale: dict | None = None) -> ConvergenceTracker:
+        n = st.betas.shape[0]
+        leaves = st.leaves(names)
+        lrs = [lr * (lr_scale or {}).get(nm, 1.0) for nm in names]
+        opt = BatchedAdam(leaves, lrs)
+        tracker = ConvergenceTracker(n, self.config.convergence_window, self.config.convergence_tol)
+        active = tg["active"].clone()
+        for it in range(iters):
+            if not active.any():
+                break
+            opt.zero_grad()
+            e, _ = self._energy(st, tg, kp_weight, priors=priors, grid=grid)
+            e = torch.where(active, e, torch.zeros_like(e))
+            e.sum().backward()
+            opt.step(active)
+            tracker.update(it, e, active)
+            active = active & ~tracker.converged
+        for t in leaves:
+            t.requires_grad_(False)
+        return tracker
+
+    # ------------------------------------------------------------------ init
+    def _closed_form_placement(self, st: _State, tg: dict, kp_weight: torch.Tensor) -> None:
+        """Depth from the 2D/3D spread of the weighted keypoints, position from their centroid.
+
+        With ``p`` the model keypoints before translation, centroid ``c3`` and xy-spread ``s3``,
+        and the observed centroid ``c2`` and spread ``s2``: the centroid's depth is
+        ``Z = f s3 / s2`` and the translation puts it on the ray through ``c2``.
+        """
+        with torch.no_grad():
+            p, _ = self.model.keypoints(tg["layout"], st.betas, st.rotations(), None)
+            w = tg["confidence"] * kp_weight
+            wn = w / w.sum(-1, keepdim=True).clamp_min(1e-9)
+            c2 = (wn[..., None] * tg["keypoints"]).sum(1)
+            c3 = (wn[..., None] * p).sum(1)
+            s2 = (wn * ((tg["keypoints"] - c2[:, None]) ** 2).sum(-1)).sum(-1).sqrt()
+            s3 = (wn * ((p[..., :2] - c3[:, None, :2]) ** 2).sum(-1)).sum(-1).sqrt()
+            f = st.log_f.exp()
+            z = (f * s3 / s2.clamp_min(1e-6)).clamp_min(_MIN_DEPTH)
+            st.txy = (c2 - tg["principal"]) * (z / f)[:, None] - c3[:, :2]
+            st.log_tz = (z - c3[:, 2]).clamp_min(_MIN_DEPTH).log()[:, None]
+
+    # ------------------------------------------------------------------ main
+    def fit(self, obs: Observations, init: BodyParams | None = None) -> FitOutput:
+        """Fit every instance of ``obs``.
+
+        Args:
+            obs: observations in the model's keypoint layout ``obs.layout``.
+            init: optional initial parameters (e.g. the regressor's); when given, its root
+                orientation replaces the yaw hypotheses.
+
+        Returns:
+            :class:`FitOutput` with a quality record per instance (failures included).
+        """
+        cfg, dt = self.config, self.dtype
+        b = obs.batch_size
+        if obs.layout not in self.model.layouts:
+            raise KeyError(f"model {self.model.name!r} cannot regress layout {obs.layout!r}; "
+                           f"it has {self.model.layouts}")
+        kp = obs.keypoints.to(dt)
+        conf = obs.confidence.to(dt).clone()
+        finite = torch.isfinite(kp).all(-1)
+        conf = torch.where(finite & (conf > 0), conf, torch.zeros_like(conf))
+        conf = conf * self.model.keypoint_defined(obs.layout).to(dt)
+        kp = torch.where(finite[..., None], kp, torch.zeros_like(kp))
+        hw = obs.image_size.to(dt)
+        principal = torch.stack([hw[:, 1], hw[:, 0]], -1) / 2
+        focal = obs.focal.to(dt) if obs.focal is not None else cfg.focal_factor * hw.max(-1).values
+        scale = obs.bbox[:, 2:].to(dt).max(-1).values
+        quality = [FitQuality() for _ in range(b)]
+        nvis = (conf > 0).sum(-1)
+        valid = torch.ones(b, dtype=torch.bool)
+        for i in range(b):
+            reason = ""
+            if nvis[i] < cfg.min_keypoints:
+                reason = (f"only {int(nvis[i])} usable keypoints (need {cfg.min_keypoints}); "
+                          "NaN, unlabelled and held-out keypoints do not count")
+            elif not (torch.isfinite(scale[i]) and scale[i] > 0):
+                reason = f"degenerate bounding box {obs.bbox[i].tolist()}"
+            if reason:
+                valid[i] = False
+                quality[i] = FitQuality(status="failed", reason=reason)
+        torso = torso_weights(_layout_names(obs.layout)).to(dt)
+        ones = torch.ones_like(torso)
+
+        # --- hypotheses ------------------------------------------------------------------
+        vidx = torch.nonzero(valid).flatten()
+        nb = len(vidx)
+        params0 = self._start_params(obs, init, focal)
+        if nb == 0:
+            return self._output(obs, params0, quality, principal)
+        if init is not None:
+            hyps = axis_angle_to_matrix(init.pose[vidx, 0].to(dt))[:, None]
+        else:
+            hyps = yaw_hypotheses(cfg.yaw_hypotheses, dt)[None].expand(nb, -1, -1, -1)
+        nh = hyps.shape[1]
+        rep = vidx.repeat_interleave(nh)  # instance index of each problem
+        cls = obs.class_index[rep] if obs.class_index is not None else None
+        betas0 = (init.betas[rep].to(dt) if init is not None
+                  else self._initial_betas(cls, len(rep)))
+        body0 = (init.pose[rep, 1:].to(dt) if init is not None
+                 else torch.zeros(len(rep), self.model.num_joints - 1, 3, dtype=dt))
+        st = _State(
+            hyps.reshape(-1, 3, 3), torch.zeros(len(rep), 3, dtype=dt), body0, betas0,
+            torch.zeros(len(rep), 2, dtype=dt), torch.zeros(len(rep), 1, dtype=dt),
+            focal[rep].log(),
+        )
+        tg = {
+            "layout": obs.layout, "keypoints": kp[rep], "confidence": conf[rep],
+            "principal": principal[rep], "scale": scale[rep], "class_index": cls,
+            "class_probs": obs.class_probs[rep].to(dt) if obs.class_probs is not None else None,
+            "active": torch.ones(len(rep), dtype=torch.bool),
+        }
+        # rigid fit on the trunk and head when enough of them are visible
+        ntorso = ((tg["confidence"] * torso) > 0).sum(-1)
+        kpw = torch.where((ntorso >= 3)[:, None], torso, ones)
+        self._closed_form_placement(st, tg, kpw)
+        iters = torch.zeros(len(rep), dtype=torch.long)
+        conv = torch.ones(len(rep), dtype=torch.bool)
+        if init is None:
+            tr = self._optimise(st, tg, ("root_aa", "txy", "log_tz"), cfg.lr_rigid,
+                                cfg.rigid_iterations, kpw, priors=False)
+            iters += tr.iterations
+        tr = self._optimise(st, tg, ("root_aa", "body_aa", "betas", "txy", "log_tz"),
+                            cfg.lr_pose, cfg.select_iterations, ones, priors=True)
+        iters += tr.iterations
+
+        # --- choose one hypothesis per instance ------------------------------------------
+        with torch.no_grad():
+            e, _ = self._energy(st, tg, ones, priors=True)
+        best = e.reshape(nb, nh).argmin(-1)
+        pick = torch.arange(nb) * nh + best
+        st = st.index(pick)
+        iters = iters[pick]
+        tg = {k: (v[pick] if torch.is_tensor(v) and v.dim() > 0 and v.shape[0] == len(rep) else v)
+              for k, v in tg.items()}
+        tr = self._optimise(st, tg, ("root_aa", "body_aa", "betas", "txy", "log_tz"),
+                            cfg.lr_pose, cfg.pose_iterations, ones, priors=True)
+        iters += tr.iterations
+        conv = tr.converged | (tr.iterations < cfg.pose_iterations)
+
+        # --- silhouette ------------------------------------------------------------------
+        has_mask = torch.tensor([obs.masks[int(i)] is not None and bool(np.any(obs.masks[int(i)]))
+                                 for i in vidx], dtype=torch.bool)
+        grid = None
+        if has_mask.any() and cfg.silhouette_iterations > 0:
+            sidx = torch.nonzero(has_mask).flatten()
+            grid = make_crop_grid(obs.bbox[vidx[sidx]].to(dt),
+                                  [obs.masks[int(vidx[i])] for i in sidx],
+                                  cfg.silhouette_resolution, dt)
+            sub = st.index(sidx)
+            stg = {k: (v[sidx] if torch.is_tensor(v) and v.dim() > 0 and v.shape[0] == nb else v)
+                   for k, v in tg.items()}
+            names_sil = ("root_aa", "body_aa", "betas", "txy", "log_tz")
+            if cfg.optimise_focal:
+                names_sil = names_sil + ("log_f",)
+            tr = self._optimise(sub, stg, names_sil, cfg.lr_silhouette, cfg.silhouette_iterations,
+                                ones, priors=True, grid=grid)
+            st.assign(sidx, sub)
+            iters[sidx] += tr.iterations
+            conv[sidx] &= tr.converged | (tr.iterations < cfg.silhouette_iterations)
+
+        # --- results ---------------------------------------------------------------------
+        with torch.no_grad():
+            fitted = BodyParams(
+                betas=st.betas, pose=torch.cat([matrix_to_axis_angle(st.rotations()[:, :1]),
+                                                st.body_aa], dim=1),
+                transl=st.transl(), focal=st.log_f.exp(),
+            )
+            e, terms = self._energy(st, tg, ones, priors=True)
+            ious = torch.full((nb,), float("nan"), dtype=torch.float64)
+            if grid is not None:
+                sidx = torch.nonzero(has_mask).flatten()
+                out = self.model(st.betas[sidx], st.rotations()[sidx], st.transl()[sidx])
+                vpx, depth = project_perspective(out.vertices, fitted.focal[sidx],
+                                                 tg["principal"][sidx])
+                ious[sidx] = hard_iou(vpx, depth, self.model.faces, grid)
+        for k, i in enumerate(vidx.tolist()):
+            params0.betas[i] = fitted.betas[k]
+            params0.pose[i] = fitted.pose[k]
+            params0.transl[i] = fitted.transl[k]
+            params0.focal[i] = fitted.focal[k]
+            quality[i] = FitQuality(
+                status="ok", iou=float(ious[k]), shape_energy=float(terms["shape"][k]),
+                pose_energy=float(terms["pose"][k]), limit_energy=float(terms["limits"][k]),
+                loss=float(e[k]), converged=bool(conv[k]), hypothesis=int(best[k]),
+                iterations=int(iters[k]),
+            )
+        return self._output(obs, params0, quality, principal)
+
+    def _start_params(self, obs: Observations, init: BodyParams | None,
+                      focal: torch.Tensor) -> BodyParams:
+        b, dt = obs.batch_size, self.dtype
+        if init is not None:
+            return BodyParams(init.betas.clone().to(dt), init.pose.clone().to(dt),
+                              init.transl.clone().to(dt), focal.clone())
+        return BodyParams(
+            torch.zeros(b, self.model.num_betas, dtype=dt),
+            torch.zeros(b, self.model.num_joints, 3, dtype=dt),
+            torch.zeros(b, 3, dtype=dt), focal.clone(),
+        )
+
+    def _output(self, obs: Observations, params: BodyParams, quality: list[FitQuality],
+                principal: torch.Tensor) -> FitOutput:
+        with torch.no_grad():
+            out = self.model(params.betas, params.pose, params.transl)
+            kp3d = out.keypoints(obs.layout)
+            px, _ = project_perspective(kp3d, params.focal, principal)
+        ev = obs.eval_confidence.to(self.dtype) * self.model.keypoint_defined(obs.layout)
+        ev = torch.where(torch.isfinite(obs.keypoints).all(-1), ev, torch.zeros_like(ev))
+        err = (px - torch.nan_to_num(obs.keypoints.to(self.dtype))).norm(dim=-1)
+        scale = obs.bbox[:, 2:].max(-1).values.to(self.dtype)
+        for i, q in enumerate(quality):
+            if q.status != "ok":
+                continue
+            m = ev[i] > 0
+            q.kp_err_px = float(err[i][m].mean()) if m.any() else float("nan")
+            q.kp_err_norm = q.kp_err_px / float(scale[i])
+        return FitOutput(params, quality, px, kp3d, out.joints)
+
+
+def _layout_names(layout: str) -> tuple[str, ...]:
+    from bodymodels.layouts import get_layout
+
+    return get_layout(layout).names
+
+
+def _class_means(prior) -> torch.Tensor:
+    """(C,S) mean betas per class of a ``ClassShapePrior`` (mixtures: weighted component mean)."""
+    means = prior.means
+    if means.dim() == 3:  # (C,K,S) mixture
+        means = (prior.weights[..., None] * means).sum(1)
+    return means

@@ -1,0 +1,110 @@
+"""Observations and parameters of a batch of independent fitting problems."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+__all__ = ["Observations", "BodyParams", "FitQuality"]
+
+
+@dataclass
+class Observations:
+    """What is seen of ``B`` instances fitted with one body model and one keypoint layout.
+
+    Attributes:
+        layout: keypoint layout of ``keypoints`` (the model must regress it).
+        keypoints: (B,K,2) pixels, image frame (x right, y down).
+        confidence: (B,K) in [0,1] used by the objective (0: unlabelled or held out).
+        image_size: (B,2) image (H, W) in pixels.
+        bbox: (B,4) instance box (x, y, w, h) in pixels.
+        masks: per instance an (H,W) bool silhouette or None.
+        class_index: (B,) index into the shape prior's classes (-1: unknown, use ``class_probs``
+            or the pooled prior).
+        class_probs: optional (B,C) class probabilities for a soft class-selective prior.
+        focal: optional (B,) focal lengths in pixels (default from the image size).
+        eval_confidence: (B,K) keypoints to evaluate (defaults to ``confidence``); held-out
+            keypoints are here but not in ``confidence``.
+    """
+
+    layout: str
+    keypoints: torch.Tensor
+    confidence: torch.Tensor
+    image_size: torch.Tensor
+    bbox: torch.Tensor
+    masks: list[np.ndarray | None] = field(default_factory=list)
+    class_index: torch.Tensor | None = None
+    class_probs: torch.Tensor | None = None
+    focal: torch.Tensor | None = None
+    eval_confidence: torch.Tensor | None = None
+
+    @property
+    def batch_size(self) -> int:
+        """``B``."""
+        return int(self.keypoints.shape[0])
+
+    def __post_init__(self) -> None:
+        b = self.keypoints.shape[0]
+        if not self.masks:
+            self.masks = [None] * b
+        if len(self.masks) != b:
+            raise ValueError(f"{len(self.masks)} masks for {b} instances")
+        if self.eval_confidence is None:
+            self.eval_confidence = self.confidence.clone()
+
+
+@dataclass
+class BodyParams:
+    """Fitted (or initial) parameters of ``B`` bodies in the camera frame.
+
+    Attributes:
+        betas: (B,S) shape coefficients.
+        pose: (B,J,3) local axis-angle, radians; joint 0 is the root orientation *in the
+            camera frame* (+X right, +Y down, +Z forward).
+        transl: (B,3) metres, camera frame.
+        focal: (B,) pixels.
+    """
+
+    betas: torch.Tensor
+    pose: torch.Tensor
+    transl: torch.Tensor
+    focal: torch.Tensor
+
+    def index(self, idx: torch.Tensor | slice) -> BodyParams:
+        """The parameters of a subset of samples."""
+        return BodyParams(self.betas[idx], self.pose[idx], self.transl[idx], self.focal[idx])
+
+
+@dataclass
+class FitQuality:
+    """Per-instance quality record of a fit.
+
+    Attributes:
+        status: ``"ok"`` or ``"failed"``.
+        reason: why it failed (empty when ok).
+        kp_err_px: mean pixel error over evaluated keypoints.
+        kp_err_norm: ``kp_err_px`` divided by the bbox size (max side).
+        iou: silhouette IoU against the mask (NaN without a mask).
+        shape_energy: class-selective shape prior energy (squared Mahalanobis).
+        pose_energy: pose prior energy.
+        limit_energy: joint-limit penalty.
+        loss: final objective value.
+        converged: whether every stage met its convergence test before its budget.
+        hypothesis: index of the chosen initial orientation (yaw step).
+        iterations: optimiser iterations spent on this instance.
+    """
+
+    status: str = "ok"
+    reason: str = ""
+    kp_err_px: float = float("nan")
+    kp_err_norm: float = float("nan")
+    iou: float = float("nan")
+    shape_energy: float = float("nan")
+    pose_energy: float = float("nan")
+    limit_energy: float = float("nan")
+    loss: float = float("nan")
+    converged: bool = False
+    hypothesis: int = -1
+    iterations: int = 0

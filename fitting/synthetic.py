@@ -1,0 +1,125 @@
+"""Synthetic observations rendered from known parameters (recovery tests, benchmarks, examples).
+
+``make_synthetic`` draws random bodies (pose, shape, yaw, camera), projects their keypoints with
+pixel noise and rasterises their silhouettes, returning the observations and the ground truth.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from bodymodels.model import BodyModel
+from bodymodels.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from fitting.camera import BODY_TO_CAMERA, project_perspective
+from fitting.problem import BodyParams, Observations
+from fitting.render import coverage_mask
+
+__all__ = ["SyntheticBatch", "make_synthetic", "random_pose"]
+
+
+@dataclass
+class SyntheticBatch:
+    """Observations and the parameters that produced them.
+
+    Attributes:
+        obs: what the fitter sees (keypoints with noise, masks).
+        truth: the generating parameters (camera frame).
+        vertices: (B,V,3) true vertices, camera frame, metres.
+        joints: (B,J,3) true joints, camera frame.
+        keypoints_3d: (B,K,3) true keypoints, camera frame.
+    """
+
+    obs: Observations
+    truth: BodyParams
+    vertices: torch.Tensor
+    joints: torch.Tensor
+    keypoints_3d: torch.Tensor
+
+
+def random_pose(model: BodyModel, b: int, scale: float, gen: torch.Generator) -> torch.Tensor:
+    """(B,J-1,3) random local rotations: N(0, scale²) per component, half as much on the spine.
+
+    The distribution is symmetric around the rest pose; joint limits are not enforced.
+    """
+    pose = torch.randn(b, model.num_joints - 1, 3, generator=gen, dtype=torch.float64) * scale
+    return pose
+
+
+def make_synthetic(
+    model: BodyModel,
+    layout: str,
+    batch: int,
+    seed: int = 0,
+    image_size: tuple[int, int] = (256, 256),
+    pose_scale: float = 0.25,
+    noise_px: float = 2.0,
+    fill: float = 0.6,
+    masks: bool = True,
+    class_index: int | None = None,
+    betas: torch.Tensor | None = None,
+    max_pitch_deg: float = 20.0,
+) -> SyntheticBatch:
+    """Random bodies seen by a perspective camera.
+
+    Args:
+        model: body model.
+        layout: keypoint layout to observe.
+        batch: ``B``.
+        seed: random seed (deterministic output).
+        image_size: (H, W) pixels.
+        pose_scale: std of each local rotation component, radians.
+        noise_px: std of the keypoint noise, pixels.
+        fill: the body's projected extent as a fraction of the image's shorter side.
+        masks: also rasterise silhouettes.
+        class_index: class label stored in the observations.
+        betas: (B,S) shapes to use (default N(0, I)).
+        max_pitch_deg: camera elevation drawn uniformly in ±this.
+    """
+    gen = torch.Generator().manual_seed(seed)
+    dt = model.v_template.dtype
+    h, w = image_size
+    focal = torch.full((batch,), 1.5 * max(h, w), dtype=torch.float64)
+    if betas is None:
+        betas = torch.randn(batch, model.num_betas, generator=gen, dtype=torch.float64)
+    yaw = torch.rand(batch, generator=gen, dtype=torch.float64) * 2 * math.pi
+    pitch = (torch.rand(batch, generator=gen, dtype=torch.float64) * 2 - 1) * math.radians(
+        max_pitch_deg
+    )
+    r_yaw = axis_angle_to_matrix(torch.stack([torch.zeros_like(yaw), yaw, torch.zeros_like(yaw)], -1))
+    r_pitch = axis_angle_to_matrix(torch.stack([pitch, torch.zeros_like(pitch), torch.zeros_like(pitch)], -1))
+    root = r_pitch @ r_yaw @ BODY_TO_CAMERA.double()
+    body = random_pose(model, batch, pose_scale, gen)
+    pose = torch.cat([matrix_to_axis_angle(root)[:, None], body], 1)
+    with torch.no_grad():
+        out = model(betas.to(dt), pose.to(dt))
+        v = out.vertices.double()
+        extent = (v[..., :2].amax(1) - v[..., :2].amin(1)).max(-1).values  # metres
+        centre = (v.amax(1) + v.amin(1)) / 2
+        depth = focal * extent / (fill * min(h, w))
+        transl = torch.stack([-centre[:, 0], -centre[:, 1], depth - centre[:, 2]], -1)
+        transl[:, :2] += (torch.rand(batch, 2, generator=gen, dtype=torch.float64) - 0.5) * 0.1 * depth[:, None]
+        out = model(betas.to(dt), pose.to(dt), transl.to(dt))
+        principal = torch.tensor([w / 2, h / 2], dtype=torch.float64).expand(batch, 2)
+        kp3d = out.keypoints(layout).double()
+        px, _ = project_perspective(kp3d, focal, principal)
+        vpx, _ = project_perspective(out.vertices.double(), focal, principal)
+        noisy = px + torch.randn(px.shape, generator=gen, dtype=torch.float64) * noise_px
+        defined = model.keypoint_defined(layout).double()
+        conf = defined.expand(batch, -1).clone()
+        lo, hi = vpx.amin(1), vpx.amax(1)
+        bbox = torch.cat([lo, hi - lo], -1)
+        mask_list = [None] * batch
+        if masks:
+            cov = coverage_mask(vpx, model.faces, (h, w))
+            mask_list = [cov[i].numpy() for i in range(batch)]
+    obs = Observations(
+        layout=layout, keypoints=noisy, confidence=conf,
+        image_size=torch.tensor([h, w], dtype=torch.float64).expand(batch, 2).clone(),
+        bbox=bbox, masks=mask_list, focal=focal.clone(),
+        class_index=None if class_index is None else torch.full((batch,), class_index),
+    )  # fmt: skip
+    truth = BodyParams(betas, pose, transl, focal)
+    return SyntheticBatch(obs, truth, out.vertices.double(), out.joints.double(), kp3d)
