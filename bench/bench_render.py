@@ -53,7 +53,8 @@ def make_creature(target_faces: int) -> tuple[np.ndarray, np.ndarray]:
     best = None
     for n in range(3, 200):
         mesh = trimesh.util.concatenate(_part_meshes(n))
-        if best is None or abs(len(mesh.faces) - target_faces) < abs(len(best.faces) - target_faces):
+        err = abs(len(mesh.faces) - target_faces)
+        if best is None or err < abs(len(best.faces) - target_faces):
             best = mesh
         if len(mesh.faces) > target_faces:
             break
@@ -69,7 +70,7 @@ def view_creature(
     """
     rng = np.random.default_rng(seed)
     out_px, out_z = [], []
-    for b in range(batch):
+    for _ in range(batch):
         yaw = math.radians(60.0) + jitter * rng.standard_normal()
         pitch = math.radians(15.0)
         rot = trimesh.transformations.euler_matrix(pitch, yaw, 0.0, "sxyz")[:3, :3]
@@ -83,32 +84,45 @@ def view_creature(
             torch.tensor(np.stack(out_z), dtype=torch.float32))
 
 
-def _time(fn, repeats: int) -> float:
+def _time(fn, repeats: int) -> tuple[float, float]:
+    """Median wall-clock and median process CPU time of ``fn()`` in milliseconds."""
     fn()  # warm-up (also fills the topology cache)
-    times = []
+    wall, cpu = [], []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - t)
-    return 1e3 * float(np.median(times))
+        wall.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
+    return 1e3 * float(np.median(wall)), 1e3 * float(np.median(cpu))
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--repeats", type=int, default=15)
     parser.add_argument("--sigma", type=float, default=1.0)
     args = parser.parse_args()
-    torch.set_num_threads(args.threads)
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     lines = [
         f"# {datetime.datetime.now().isoformat(timespec='seconds')}  torch {torch.__version__}  "
-        f"threads {torch.get_num_threads()}  cpus {os.cpu_count()}  {platform.processor() or ''}",
-        f"# sigma {args.sigma} px, band 4 sigma, median of {args.repeats}; times in ms per call "
-        "(whole batch)",
-        f"{'faces':>6} {'verts':>6} {'px':>4} {'B':>2} {'fwd':>8} {'fwd+bwd':>8} {'hard':>8} "
-        f"{'band px/img':>11} {'IoU(soft,hard)':>14}",
+        f"cpus {os.cpu_count()}  load(1 min) {load:.2f}  {platform.processor() or ''}",
+        f"# sigma {args.sigma} px, band 4 sigma, median of {args.repeats}; ms per call for the "
+        "whole batch, wall-clock (process CPU time in brackets); hard = rasterize_hard z-buffer",
+        f"{'thr':>3} {'faces':>6} {'verts':>6} {'px':>4} {'B':>2} {'fwd':>15} {'fwd+bwd':>15} "
+        f"{'hard':>15} {'band px/img':>11} {'IoU(soft,hard)':>14}",
     ]
     print("\n".join(lines), flush=True)
+    for threads in args.threads:
+        torch.set_num_threads(threads)
+        lines += _run(args, threads)
+    out = Path(__file__).resolve().parent / "results" / "render.txt"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with out.open("a") as fh:
+        fh.write("\n".join(lines) + "\n\n")
+
+
+def _run(args: argparse.Namespace, threads: int) -> list[str]:
+    lines = []
     for target in (7800, 14000):
         verts, faces_np = make_creature(target)
         faces = torch.from_numpy(faces_np)
@@ -117,17 +131,17 @@ def main() -> None:
                 vpx, z = view_creature(verts, size, batch, jitter=0.1)
                 target_mask = (rasterize_hard(vpx, z, faces, (size, size))[0] >= 0).float()
 
-                def fwd(vpx=vpx, size=size):
+                def fwd(vpx=vpx, size=size, faces=faces):
                     with torch.no_grad():
                         return soft_silhouette(vpx, faces, (size, size), sigma=args.sigma)
 
-                def fwd_bwd(vpx=vpx, size=size, target_mask=target_mask):
+                def fwd_bwd(vpx=vpx, size=size, target_mask=target_mask, faces=faces):
                     v = vpx.clone().requires_grad_(True)
                     s = soft_silhouette(v, faces, (size, size), sigma=args.sigma)
                     silhouette_iou_loss(s, target_mask).sum().backward()
                     return v.grad
 
-                def hard(vpx=vpx, z=z, size=size):
+                def hard(vpx=vpx, z=z, size=size, faces=faces):
                     return rasterize_hard(vpx, z, faces, (size, size))
 
                 t_f = _time(fwd, args.repeats)
@@ -136,14 +150,12 @@ def main() -> None:
                 soft = fwd()
                 band = ((soft > 0) & (soft < 1)).sum().item() / batch
                 iou = float(1 - silhouette_iou_loss(soft, target_mask).mean())
-                line = (f"{len(faces_np):>6} {len(verts):>6} {size:>4} {batch:>2} {t_f:>8.1f} "
-                        f"{t_fb:>8.1f} {t_h:>8.1f} {band:>11.0f} {iou:>14.4f}")
+                cells = " ".join(f"{w:>7.1f} ({c:>5.1f})" for w, c in (t_f, t_fb, t_h))
+                line = (f"{threads:>3} {len(faces_np):>6} {len(verts):>6} {size:>4} {batch:>2} "
+                        f"{cells} {band:>11.0f} {iou:>14.4f}")
                 print(line, flush=True)
                 lines.append(line)
-    out = Path(__file__).resolve().parent / "results" / "render.txt"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with out.open("a") as fh:
-        fh.write("\n".join(lines) + "\n\n")
+    return lines
 
 
 if __name__ == "__main__":

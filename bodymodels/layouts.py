@@ -263,7 +263,11 @@ AP10K17 = KeypointLayout(
     ]),
     aliases=(("L_Eye", "R_Eye", "Nose", "Neck", "Root of tail", "L_Shoulder", "L_Elbow",
               "L_F_Paw", "R_Shoulder", "R_Elbow", "R_F_Paw", "L_Hip", "L_Knee", "L_B_Paw",
-              "R_Hip", "R_Knee", "R_B_Paw"),),
+              "R_Hip", "R_Knee", "R_B_Paw"),
+             ("left_eye", "right_eye", "nose", "neck", "root_of_tail", "left_shoulder",
+              "left_elbow", "left_front_paw", "right_shoulder", "right_elbow", "right_front_paw",
+              "left_hip", "left_knee", "left_back_paw", "right_hip", "right_knee",
+              "right_back_paw")),
     description="AP-10K (17), dataset order.",
 )  # fmt: skip
 

@@ -8,6 +8,8 @@ inputs and works in float32 and float64.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import torch
 
 __all__ = [
@@ -15,6 +17,7 @@ __all__ = [
     "pose_features",
     "regress_joints",
     "forward_kinematics",
+    "kinematic_levels",
     "skin",
     "lbs",
 ]
@@ -67,6 +70,27 @@ def regress_joints(vertices: torch.Tensor, j_regressor: torch.Tensor) -> torch.T
     return torch.einsum("jv,bvc->bjc", j_regressor, vertices)
 
 
+def kinematic_levels(parents: tuple[int, ...]) -> list[tuple[list[int], list[int]]]:
+    """Group joints by depth in the tree: ``[(joints, their parents), ...]`` from the root down.
+
+    Joints of one level are independent given the level above, so forward kinematics runs one
+    batched step per level instead of one per joint.
+    """
+    return _levels(tuple(int(p) for p in parents))
+
+
+@lru_cache(maxsize=64)
+def _levels(parents: tuple[int, ...]) -> list[tuple[list[int], list[int]]]:
+    depth = [0] * len(parents)
+    for j in range(1, len(parents)):
+        depth[j] = depth[parents[j]] + 1
+    out = []
+    for d in range(1, max(depth, default=0) + 1):
+        js = [j for j in range(len(parents)) if depth[j] == d]
+        out.append((js, [parents[j] for j in js]))
+    return out
+
+
 def forward_kinematics(
     rotmats: torch.Tensor, rest_joints: torch.Tensor, parents: list[int] | torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -86,25 +110,20 @@ def forward_kinematics(
     b, j = rest_joints.shape[:2]
     rel = rest_joints.clone()
     rel[:, 1:] = rest_joints[:, 1:] - rest_joints[:, parents[1:]]
-    local = _homogeneous(rotmats, rel)  # (B,J,4,4)
-    chain = [local[:, 0]]
-    for i in range(1, j):
-        chain.append(chain[parents[i]] @ local[:, i])
-    world = torch.stack(chain, dim=1)  # (B,J,4,4)
-    posed_joints = world[:, :, :3, 3]
-    # subtract the rotated rest joint so the transform acts on rest-pose coordinates
-    offset = torch.einsum("bjik,bjk->bji", world[:, :, :3, :3], rest_joints)
-    rel_transforms = world.clone()
-    rel_transforms[:, :, :3, 3] = posed_joints - offset
-    return posed_joints, rel_transforms
-
-
-def _homogeneous(r: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-    """(…,3,3) and (…,3) -> (…,4,4) rigid transforms."""
-    top = torch.cat([r, t[..., None]], dim=-1)
+    world_r = rotmats.new_empty(b, j, 3, 3)
+    world_t = rest_joints.new_empty(b, j, 3)
+    world_r[:, 0] = rotmats[:, 0]
+    world_t[:, 0] = rest_joints[:, 0]
+    for js, ps in kinematic_levels(tuple(parents)):
+        pr = world_r[:, ps]
+        world_r[:, js] = pr @ rotmats[:, js]
+        world_t[:, js] = (pr @ rel[:, js, :, None])[..., 0] + world_t[:, ps]
+    # the transform acting on rest-pose coordinates: x -> R_w x + (t_w - R_w j_rest)
+    offset = world_t - (world_r @ rest_joints[..., None])[..., 0]
+    top = torch.cat([world_r, offset[..., None]], dim=-1)
     bottom = torch.zeros_like(top[..., :1, :])
     bottom[..., 0, 3] = 1
-    return torch.cat([top, bottom], dim=-2)
+    return world_t, torch.cat([top, bottom], dim=-2)
 
 
 def skin(

@@ -5,8 +5,13 @@ pixel errors divided by the instance's bbox size, so the weights below are indep
 resolution. For reference, the DeMR paper trains its *regressor* with λ_f^h = 15 (human full
 keypoints), λ_f^a = 5 (animal full keypoints), λ_s = 0.1 (sub-keypoints), λ_sil = 0.0075
 (silhouette negative IoU) and λ_sh^a = 1e-5 (class-selective shape prior) on un-normalised
-pixel losses; SMPLify-X/SMALify stage weights are in ``shared/reference`` notes. The fitter's
-defaults were tuned on the synthetic recovery benchmark (``bench/bench_fit.py``).
+pixel losses; SMPLify-X/SMALify stage weights are in ``shared/reference`` notes.
+
+The fitter's prior weights follow from a noise model rather than from those: with residuals
+normalised by a bbox of ~150 px and σ = 0.1, the keypoint term equals the keypoint negative
+log-likelihood of 2 px Gaussian noise divided by ~480 (for 17 keypoints), so a Gaussian prior
+NLL of ``x²/(2s²)`` enters with weight ``1/(2 s² · 480)``: ≈1e-3 for unit-variance betas and
+≈1e-2 for local rotations of s ≈ 0.25 rad. ``bench/bench_fit.py`` reports what they give.
 """
 
 from __future__ import annotations
@@ -24,12 +29,12 @@ class LossWeights:
     subkeypoints: float = field(
         default=1.0, metadata={"help": "sub-keypoint term of the mimic (other-class) body"}
     )
-    silhouette: float = field(default=0.02, metadata={"help": "silhouette negative IoU"})
+    silhouette: float = field(default=0.2, metadata={"help": "silhouette negative IoU"})
     shape_prior: float = field(
-        default=2e-5, metadata={"help": "class-selective shape prior (squared Mahalanobis)"}
+        default=1e-3, metadata={"help": "class-selective shape prior (squared Mahalanobis)"}
     )
     pose_prior: float = field(
-        default=2e-4, metadata={"help": "pose prior (squared norm of local axis-angle, rad^2)"}
+        default=1e-2, metadata={"help": "pose prior (squared norm of local axis-angle, rad^2)"}
     )
     joint_limits: float = field(
         default=1e-2, metadata={"help": "joint-limit penalty (squared hinge, rad^2)"}
@@ -91,6 +96,6 @@ class FitConfig:
         default=10, metadata={"help": "iterations between per-sample convergence checks"}
     )
     convergence_tol: float = field(
-        default=1e-3, metadata={"help": "relative loss improvement per window counted as progress"}
+        default=1e-4, metadata={"help": "relative loss improvement per window counted as progress"}
     )
     seed: int = field(default=0, metadata={"help": "random seed"})

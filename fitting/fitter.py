@@ -71,35 +71,80 @@ class FitOutput:
 
 
 class _State:
-    """Free variables of ``N`` problems (leaf tensors, batch first)."""
+    """Free variables of ``N`` problems, packed into one (N,P) tensor.
 
-    def __init__(self, root_hyp, root_aa, body_aa, betas, txy, log_tz, log_f):
+    Columns: root axis-angle correction (3), local body pose (3(J-1)), betas (S), image-plane
+    translation (2), log depth (1), log focal (1). The root rotation is
+    ``exp(root_aa) @ root_hyp`` with ``root_hyp`` the fixed starting orientation.
+    """
+
+    def __init__(self, root_hyp: torch.Tensor, x: torch.Tensor, sizes: dict[str, int],
+                 adam: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None) -> None:
         self.root_hyp = root_hyp
-        self.root_aa = root_aa
-        self.body_aa = body_aa
-        self.betas = betas
-        self.txy = txy
-        self.log_tz = log_tz
-        self.log_f = log_f
+        self.x = x
+        self.sizes = sizes
+        # optimiser moments (m, v, step count) per element, carried across stages
+        self.adam = adam if adam is not None else tuple(torch.zeros_like(x) for _ in range(3))
+        self.slices: dict[str, slice] = {}
+        start = 0
+        for name, n in sizes.items():
+            self.slices[name] = slice(start, start + n)
+            start += n
 
-    NAMES = ("root_aa", "body_aa", "betas", "txy", "log_tz", "log_f")
+    @classmethod
+    def pack(cls, root_hyp, root_aa, body_aa, betas, txy, log_tz, log_f) -> _State:
+        parts = {"root_aa": root_aa, "body_aa": body_aa.flatten(1), "betas": betas,
+                 "txy": txy, "log_tz": log_tz.reshape(-1, 1), "log_f": log_f.reshape(-1, 1)}
+        sizes = {k: v.shape[1] for k, v in parts.items()}
+        return cls(root_hyp, torch.cat(list(parts.values()), dim=1), sizes)
 
-    def leaves(self, names):
-        out = []
+    def _get(self, name: str) -> torch.Tensor:
+        return self.x[:, self.slices[name]]
+
+    @property
+    def root_aa(self) -> torch.Tensor:
+        return self._get("root_aa")
+
+    @property
+    def body_aa(self) -> torch.Tensor:
+        return self._get("body_aa").reshape(self.x.shape[0], -1, 3)
+
+    @property
+    def betas(self) -> torch.Tensor:
+        return self._get("betas")
+
+    @property
+    def focal(self) -> torch.Tensor:
+        return self._get("log_f")[:, 0].exp()
+
+    def set(self, name: str, value: torch.Tensor) -> None:
+        x = self.x.detach().clone()
+        x[:, self.slices[name]] = value.reshape(x.shape[0], -1)
+        self.x = x
+
+    def column_mask(self, names: tuple[str, ...]) -> torch.Tensor:
+        """(P,) bool: the columns of the named variables."""
+        m = torch.zeros(self.x.shape[1], dtype=torch.bool)
         for n in names:
-            t = getattr(self, n).detach().clone().requires_grad_(True)
-            setattr(self, n, t)
-            out.append(t)
-        return out
+            m[self.slices[n]] = True
+        return m
 
     def index(self, idx) -> _State:
-        return _State(*(getattr(self, n)[idx].detach().clone() for n in ("root_hyp",) + self.NAMES))
+        return _State(self.root_hyp[idx].clone(), self.x[idx].detach().clone(), self.sizes,
+                      tuple(a[idx].clone() for a in self.adam))
 
     def assign(self, idx, other: _State) -> None:
-        for n in ("root_hyp",) + self.NAMES:
-            t = getattr(self, n).detach().clone()
-            t[idx] = getattr(other, n).detach()
-            setattr(self, n, t)
+        x, h = self.x.detach().clone(), self.root_hyp.clone()
+        x[idx], h[idx] = other.x.detach(), other.root_hyp
+        self.x, self.root_hyp = x, h
+        adam = tuple(a.clone() for a in self.adam)
+        for a, b in zip(adam, other.adam, strict=True):
+            a[idx] = b
+        self.adam = adam
+
+    def reset_moments(self) -> None:
+        """Forget optimiser moments (when the objective changes substantially)."""
+        self.adam = tuple(torch.zeros_like(self.x) for _ in range(3))
 
     def rotations(self) -> torch.Tensor:
         root = axis_angle_to_matrix(self.root_aa) @ self.root_hyp
@@ -107,7 +152,7 @@ class _State:
         return torch.cat([root[:, None], body], dim=1)
 
     def transl(self) -> torch.Tensor:
-        return torch.cat([self.txy, self.log_tz.exp()], dim=-1)
+        return torch.cat([self._get("txy"), self._get("log_tz").exp()], dim=-1)
 
 
 class BodyFitter:
@@ -164,7 +209,7 @@ class BodyFitter:
                 grid: CropGrid | None = None) -> tuple[torch.Tensor, dict]:
         cfg, w = self.config, self.config.weights
         rot, transl = st.rotations(), st.transl()
-        focal = st.log_f.exp()
+        focal = st.focal
         if grid is None:
             kp3d, _ = self.model.keypoints(tg["layout"], st.betas, rot, transl)
         else:
@@ -188,12 +233,12 @@ class BodyFitter:
         return total, terms
 
     def _optimise(self, st: _State, tg: dict, names: tuple[str, ...], lr: float, iters: int,
-                  kp_weight: torch.Tensor, priors: bool, grid: CropGrid | None = None,
-                  lr_scale: dict | None = None) -> ConvergenceTracker:
-        n = st.betas.shape[0]
-        leaves = st.leaves(names)
-        lrs = [lr * (lr_scale or {}).get(nm, 1.0) for nm in names]
-        opt = BatchedAdam(leaves, lrs)
+                  kp_weight: torch.Tensor, priors: bool, grid: CropGrid | None = None
+                  ) -> ConvergenceTracker:
+        n = st.x.shape[0]
+        st.x = st.x.detach().clone().requires_grad_(True)
+        lrs = lr * st.column_mask(names).to(st.x.dtype)
+        opt = BatchedAdam([st.x], [lrs], state=[st.adam])
         tracker = ConvergenceTracker(n, self.config.convergence_window, self.config.convergence_tol)
         active = tg["active"].clone()
         for it in range(iters):
@@ -206,8 +251,8 @@ class BodyFitter:
             opt.step(active)
             tracker.update(it, e, active)
             active = active & ~tracker.converged
-        for t in leaves:
-            t.requires_grad_(False)
+        st.x = st.x.detach()
+        st.adam = opt.state[0]
         return tracker
 
     # ------------------------------------------------------------------ init
@@ -226,19 +271,21 @@ class BodyFitter:
             c3 = (wn[..., None] * p).sum(1)
             s2 = (wn * ((tg["keypoints"] - c2[:, None]) ** 2).sum(-1)).sum(-1).sqrt()
             s3 = (wn * ((p[..., :2] - c3[:, None, :2]) ** 2).sum(-1)).sum(-1).sqrt()
-            f = st.log_f.exp()
+            f = st.focal
             z = (f * s3 / s2.clamp_min(1e-6)).clamp_min(_MIN_DEPTH)
-            st.txy = (c2 - tg["principal"]) * (z / f)[:, None] - c3[:, :2]
-            st.log_tz = (z - c3[:, 2]).clamp_min(_MIN_DEPTH).log()[:, None]
+            st.set("txy", (c2 - tg["principal"]) * (z / f)[:, None] - c3[:, :2])
+            st.set("log_tz", (z - c3[:, 2]).clamp_min(_MIN_DEPTH).log())
 
     # ------------------------------------------------------------------ main
-    def fit(self, obs: Observations, init: BodyParams | None = None) -> FitOutput:
+    def fit(self, obs: Observations, init: BodyParams | None = None,
+            keep_translation: bool = False) -> FitOutput:
         """Fit every instance of ``obs``.
 
         Args:
             obs: observations in the model's keypoint layout ``obs.layout``.
             init: optional initial parameters (e.g. the regressor's); when given, its root
                 orientation replaces the yaw hypotheses.
+            keep_translation: start from ``init.transl`` instead of the closed-form placement.
 
         Returns:
             :class:`FitOutput` with a quality record per instance (failures included).
@@ -291,7 +338,7 @@ class BodyFitter:
                   else self._initial_betas(cls, len(rep)))
         body0 = (init.pose[rep, 1:].to(dt) if init is not None
                  else torch.zeros(len(rep), self.model.num_joints - 1, 3, dtype=dt))
-        st = _State(
+        st = _State.pack(
             hyps.reshape(-1, 3, 3), torch.zeros(len(rep), 3, dtype=dt), body0, betas0,
             torch.zeros(len(rep), 2, dtype=dt), torch.zeros(len(rep), 1, dtype=dt),
             focal[rep].log(),
@@ -305,13 +352,16 @@ class BodyFitter:
         # rigid fit on the trunk and head when enough of them are visible
         ntorso = ((tg["confidence"] * torso) > 0).sum(-1)
         kpw = torch.where((ntorso >= 3)[:, None], torso, ones)
-        self._closed_form_placement(st, tg, kpw)
+        if init is not None and keep_translation:
+            st.set("txy", init.transl[rep, :2].to(dt))
+            st.set("log_tz", init.transl[rep, 2:].to(dt).clamp_min(_MIN_DEPTH).log())
+        else:
+            self._closed_form_placement(st, tg, kpw)
         iters = torch.zeros(len(rep), dtype=torch.long)
         conv = torch.ones(len(rep), dtype=torch.bool)
-        if init is None:
-            tr = self._optimise(st, tg, ("root_aa", "txy", "log_tz"), cfg.lr_rigid,
-                                cfg.rigid_iterations, kpw, priors=False)
-            iters += tr.iterations
+        tr = self._optimise(st, tg, ("root_aa", "txy", "log_tz"), cfg.lr_rigid,
+                            cfg.rigid_iterations, kpw, priors=False)
+        iters += tr.iterations
         tr = self._optimise(st, tg, ("root_aa", "body_aa", "betas", "txy", "log_tz"),
                             cfg.lr_pose, cfg.select_iterations, ones, priors=True)
         iters += tr.iterations
@@ -340,6 +390,7 @@ class BodyFitter:
                                   [obs.masks[int(vidx[i])] for i in sidx],
                                   cfg.silhouette_resolution, dt)
             sub = st.index(sidx)
+            sub.reset_moments()
             stg = {k: (v[sidx] if torch.is_tensor(v) and v.dim() > 0 and v.shape[0] == nb else v)
                    for k, v in tg.items()}
             names_sil = ("root_aa", "body_aa", "betas", "txy", "log_tz")
@@ -356,7 +407,7 @@ class BodyFitter:
             fitted = BodyParams(
                 betas=st.betas, pose=torch.cat([matrix_to_axis_angle(st.rotations()[:, :1]),
                                                 st.body_aa], dim=1),
-                transl=st.transl(), focal=st.log_f.exp(),
+                transl=st.transl(), focal=st.focal,
             )
             e, terms = self._energy(st, tg, ones, priors=True)
             ious = torch.full((nb,), float("nan"), dtype=torch.float64)

@@ -16,47 +16,52 @@ __all__ = ["BatchedAdam", "ConvergenceTracker"]
 class BatchedAdam:
     """Adam (Kingma & Ba) over tensors of shape (B, ...), with per-sample masking.
 
+    The moments and step counts are kept per element, so a later stage can continue from an
+    earlier stage's state (``state=``) while columns that were frozen start their own bias
+    correction when they are freed.
+
     Args:
         params: leaf tensors with ``requires_grad`` and leading batch dimension ``B``.
-        lrs: learning rate per tensor (same order).
+        lrs: learning rate per tensor (same order): a float, or a tensor broadcastable to the
+            trailing dimensions of its parameter (e.g. (P,) per column; 0 freezes a column).
         betas: Adam's moment decay rates.
         eps: denominator floor.
+        state: optional ``[(m, v, t), ...]`` per tensor to continue from.
     """
 
     def __init__(
         self,
         params: list[torch.Tensor],
-        lrs: list[float],
+        lrs: list[float | torch.Tensor],
         betas: tuple[float, float] = (0.9, 0.999),
         eps: float = 1e-8,
+        state: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] | None = None,
     ) -> None:
         if len(params) != len(lrs):
             raise ValueError("one learning rate per parameter tensor is required")
         self.params = params
-        self.lrs = lrs
+        self.lrs = [torch.as_tensor(lr, dtype=p.dtype) for lr, p in zip(lrs, params, strict=True)]
         self.b1, self.b2 = betas
         self.eps = eps
-        self.m = [torch.zeros_like(p) for p in params]
-        self.v = [torch.zeros_like(p) for p in params]
-        b = params[0].shape[0]
-        self.t = torch.zeros(b, dtype=params[0].dtype, device=params[0].device)
+        if state is None:
+            state = [(torch.zeros_like(p), torch.zeros_like(p), torch.zeros_like(p))
+                     for p in params]
+        self.state = [tuple(t.clone() for t in s) for s in state]
 
     @torch.no_grad()
     def step(self, active: torch.Tensor) -> None:
         """Apply one update to the samples where ``active`` (B,) bool is True."""
-        self.t += active.to(self.t.dtype)
-        t = self.t.clamp_min(1)
-        c1 = 1 - self.b1**t
-        c2 = 1 - self.b2**t
-        for p, m, v, lr in zip(self.params, self.m, self.v, self.lrs, strict=True):
+        for p, (m, v, t), lr in zip(self.params, self.state, self.lrs, strict=True):
             if p.grad is None:
                 continue
             shape = (-1,) + (1,) * (p.dim() - 1)
-            a = active.view(shape)
+            a = active.view(shape) & (lr > 0)
             g = torch.nan_to_num(p.grad, nan=0.0, posinf=0.0, neginf=0.0)
+            t.add_(a.to(t.dtype))
             m.copy_(torch.where(a, self.b1 * m + (1 - self.b1) * g, m))
             v.copy_(torch.where(a, self.b2 * v + (1 - self.b2) * g * g, v))
-            upd = lr * (m / c1.view(shape)) / ((v / c2.view(shape)).sqrt() + self.eps)
+            tc = t.clamp_min(1)
+            upd = lr * (m / (1 - self.b1**tc)) / ((v / (1 - self.b2**tc)).sqrt() + self.eps)
             p.sub_(torch.where(a, upd, torch.zeros_like(upd)))
 
     def zero_grad(self) -> None:
@@ -66,12 +71,13 @@ class BatchedAdam:
 
 
 class ConvergenceTracker:
-    """Per-sample convergence: a sample converges when its loss improved by less than
-    ``rel_tol`` (relative) over the last ``window`` iterations.
+    """Per-sample convergence on windowed means: a sample converges when the mean of its loss
+    over the last ``window`` iterations improved on the previous window's mean by less than
+    ``rel_tol`` (relative). Window means are robust to Adam's small oscillations.
 
     Args:
         batch: ``B``.
-        window: iterations between checks.
+        window: iterations per window.
         rel_tol: relative improvement below which a sample counts as converged.
     """
 
@@ -79,19 +85,19 @@ class ConvergenceTracker:
                  device: torch.device | str = "cpu") -> None:
         self.window = window
         self.rel_tol = rel_tol
-        self.best = torch.full((batch,), float("inf"), dtype=torch.float64, device=device)
-        self.last_check = torch.full((batch,), float("inf"), dtype=torch.float64, device=device)
+        self.acc = torch.zeros(batch, dtype=torch.float64, device=device)
+        self.prev = torch.full((batch,), float("inf"), dtype=torch.float64, device=device)
         self.converged = torch.zeros(batch, dtype=torch.bool, device=device)
         self.iterations = torch.zeros(batch, dtype=torch.long, device=device)
 
     def update(self, it: int, loss: torch.Tensor, active: torch.Tensor) -> None:
         """Record per-sample ``loss`` (B,) at iteration ``it`` for the ``active`` samples."""
         loss = loss.detach().to(torch.float64)
-        self.best = torch.where(active, torch.minimum(self.best, loss), self.best)
+        self.acc = torch.where(active, self.acc + loss, self.acc)
         self.iterations += active.long()
         if (it + 1) % self.window == 0:
-            prev = self.last_check
-            improved = (prev - self.best) > self.rel_tol * prev.abs().clamp_min(1e-12)
-            newly = active & torch.isfinite(prev) & ~improved
-            self.converged |= newly
-            self.last_check = torch.where(active, self.best, self.last_check)
+            mean = self.acc / self.window
+            improved = (self.prev - mean) > self.rel_tol * mean.abs().clamp_min(1e-12)
+            self.converged |= active & torch.isfinite(self.prev) & ~improved
+            self.prev = torch.where(active, mean, self.prev)
+            self.acc = torch.zeros_like(self.acc)

@@ -39,12 +39,20 @@ class SyntheticBatch:
     keypoints_3d: torch.Tensor
 
 
-def random_pose(model: BodyModel, b: int, scale: float, gen: torch.Generator) -> torch.Tensor:
-    """(B,J-1,3) random local rotations: N(0, scale²) per component, half as much on the spine.
+def random_pose(model: BodyModel, b: int, scale: float, gen: torch.Generator,
+                limits=None) -> torch.Tensor:
+    """(B,J-1,3) random local rotations: N(0, scale²) per axis-angle component.
 
-    The distribution is symmetric around the rest pose; joint limits are not enforced.
+    With ``limits`` (a ``priors.JointLimitPrior``) every component is clamped into its joint's
+    range (in the limits' table frame), so knees and elbows only bend the anatomical way.
     """
     pose = torch.randn(b, model.num_joints - 1, 3, generator=gen, dtype=torch.float64) * scale
+    if limits is not None:
+        t = limits.to_table.double()
+        lo, hi, act = limits.lower.double()[1:], limits.upper.double()[1:], limits.active[1:]
+        r = pose @ t.T
+        r = torch.where(act, torch.maximum(torch.minimum(r, hi), lo), r)
+        pose = r @ t
     return pose
 
 
@@ -61,6 +69,8 @@ def make_synthetic(
     class_index: int | None = None,
     betas: torch.Tensor | None = None,
     max_pitch_deg: float = 20.0,
+    yaw: torch.Tensor | None = None,
+    limits=None,
 ) -> SyntheticBatch:
     """Random bodies seen by a perspective camera.
 
@@ -77,6 +87,8 @@ def make_synthetic(
         class_index: class label stored in the observations.
         betas: (B,S) shapes to use (default N(0, I)).
         max_pitch_deg: camera elevation drawn uniformly in ±this.
+        yaw: optional (B,) body yaw about the vertical, radians (default uniform in 360°).
+        limits: optional joint-limit prior; sampled poses are clamped into its ranges.
     """
     gen = torch.Generator().manual_seed(seed)
     dt = model.v_template.dtype
@@ -84,14 +96,15 @@ def make_synthetic(
     focal = torch.full((batch,), 1.5 * max(h, w), dtype=torch.float64)
     if betas is None:
         betas = torch.randn(batch, model.num_betas, generator=gen, dtype=torch.float64)
-    yaw = torch.rand(batch, generator=gen, dtype=torch.float64) * 2 * math.pi
+    yaw_rand = torch.rand(batch, generator=gen, dtype=torch.float64) * 2 * math.pi
+    yaw = yaw_rand if yaw is None else torch.as_tensor(yaw, dtype=torch.float64).expand(batch)
     pitch = (torch.rand(batch, generator=gen, dtype=torch.float64) * 2 - 1) * math.radians(
         max_pitch_deg
     )
     r_yaw = axis_angle_to_matrix(torch.stack([torch.zeros_like(yaw), yaw, torch.zeros_like(yaw)], -1))
     r_pitch = axis_angle_to_matrix(torch.stack([pitch, torch.zeros_like(pitch), torch.zeros_like(pitch)], -1))
     root = r_pitch @ r_yaw @ BODY_TO_CAMERA.double()
-    body = random_pose(model, batch, pose_scale, gen)
+    body = random_pose(model, batch, pose_scale, gen, limits)
     pose = torch.cat([matrix_to_axis_angle(root)[:, None], body], 1)
     with torch.no_grad():
         out = model(betas.to(dt), pose.to(dt))

@@ -1,0 +1,122 @@
+"""Synthetic recovery and speed of the fitter on the built-in models.
+
+Usage:
+    python bench/bench_fit.py [--cases 100] [--quick]
+
+Writes a report to bench/results/fit.txt (appended). Recovery: random pose/shape/camera are
+rendered into keypoints (2 px noise) and masks, then fitted; we report silhouette IoU,
+PA-MPVPE relative to body length (quadruped), PA-MPJPE (human) and the fraction of flips
+(fitted body facing more than 90 degrees away from the truth).
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from bodymodels import BodyModel, load_model
+from fitting import BodyFitter, FitConfig
+from fitting.defaults import default_priors
+from fitting.metrics import pa_mpjpe, pa_mpvpe
+from fitting.synthetic import make_synthetic
+from bodymodels.rotations import axis_angle_to_matrix
+
+
+def forward_axis(pose_root: torch.Tensor) -> torch.Tensor:
+    return axis_angle_to_matrix(pose_root)[..., :, 2]
+
+
+def recovery(spec: str, layout: str, cases: int, batch: int, cfg: FitConfig, lines: list[str]):
+    model = BodyModel(load_model(spec), torch.float32)
+    shape_prior, limits = default_priors(model)
+    fitter = BodyFitter(model, cfg, shape_prior, limits)
+    ious, pa, flips, kp_err, t_total = [], [], [], [], 0.0
+    for start in range(0, cases, batch):
+        n = min(batch, cases - start)
+        cls = 1 if model.body_class == "quadruped" else None  # dogs for the quadruped
+        syn = make_synthetic(model, layout, n, seed=1000 + start, noise_px=2.0, masks=True,
+                             class_index=cls)
+        t0 = time.perf_counter()
+        out = fitter.fit(syn.obs)
+        t_total += time.perf_counter() - t0
+        with torch.no_grad():
+            fit = model(out.params.betas.float(), out.params.pose.float(), out.params.transl.float())
+            rest = model(syn.truth.betas.float())
+        ious += [q.iou for q in out.quality]
+        kp_err += [q.kp_err_px for q in out.quality]
+        if model.body_class == "quadruped":
+            length = (rest.vertices[..., 2].amax(1) - rest.vertices[..., 2].amin(1)).double()
+            pa += (pa_mpvpe(fit.vertices.double(), syn.vertices) / length).tolist()
+        else:
+            pa += (pa_mpjpe(fit.joints[:, :22].double(), syn.joints[:, :22]) * 1000).tolist()
+        cos = (forward_axis(out.params.pose[:, 0].double()) * forward_axis(syn.truth.pose[:, 0])).sum(-1)
+        flips += (cos < 0).tolist()
+    unit = "of body length" if model.body_class == "quadruped" else "mm"
+    metric = "PA-MPVPE" if model.body_class == "quadruped" else "PA-MPJPE"
+    pa_arr = np.asarray(pa)
+    lines.append(
+        f"{spec} ({layout}) cases={cases}: IoU mean {np.nanmean(ious):.3f} median "
+        f"{np.nanmedian(ious):.3f}; {metric} mean {pa_arr.mean():.4g} median "
+        f"{np.median(pa_arr):.4g} {unit}; flips {np.mean(flips) * 100:.1f}%; kp err "
+        f"{np.nanmean(kp_err):.2f} px; {t_total / cases:.3f} s/instance (batch {batch}, "
+        f"keypoints+silhouette)"
+    )
+
+
+def speed(spec: str, layout: str, cfg: FitConfig, lines: list[str]):
+    import dataclasses
+
+    model = BodyModel(load_model(spec), torch.float32)
+    shape_prior, limits = default_priors(model)
+    kp_only = dataclasses.replace(cfg, silhouette_iterations=0)
+    for label, c, b, masks in (("keypoints, 1 image", kp_only, 1, False),
+                               ("keypoints+silhouette, 1 image", cfg, 1, True),
+                               ("keypoints, batch 64", kp_only, 64, False)):
+        syn = make_synthetic(model, layout, b, seed=7, masks=masks)
+        fitter = BodyFitter(model, c, shape_prior, limits)
+        fitter.fit(syn.obs)  # warm-up
+        t0 = time.perf_counter()
+        fitter.fit(syn.obs)
+        dt = time.perf_counter() - t0
+        lines.append(f"{spec} speed, {label}: {dt:.3f} s total, {b / dt:.1f} images/s")
+    # where the time goes (keypoints+silhouette, one image)
+    syn = make_synthetic(model, layout, 1, seed=8, masks=True)
+    fitter = BodyFitter(model, cfg, shape_prior, limits)
+    with torch.profiler.profile() as prof:
+        fitter.fit(syn.obs)
+    table = prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=12)
+    lines.append(f"{spec} profile (keypoints+silhouette, 1 image):\n{table}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--cases", type=int, default=100)
+    ap.add_argument("--batch", type=int, default=50)
+    ap.add_argument("--quick", action="store_true", help="20 cases, no profile")
+    args = ap.parse_args()
+    cfg = FitConfig()
+    stamp = datetime.now(UTC).isoformat(timespec="seconds")
+    lines = [f"# {stamp} {platform.machine()} threads={torch.get_num_threads()} "
+             f"torch={torch.__version__} config=defaults"]
+    cases = 20 if args.quick else args.cases
+    recovery("builtin_quadruped", "stanford_extra24", cases, args.batch, cfg, lines)
+    recovery("builtin_human", "coco17", cases, args.batch, cfg, lines)
+    if not args.quick:
+        speed("builtin_quadruped", "stanford_extra24", cfg, lines)
+        speed("builtin_human", "coco17", cfg, lines)
+    text = "\n".join(lines)
+    print(text)
+    out = Path(__file__).parent / "results" / "fit.txt"
+    out.parent.mkdir(exist_ok=True)
+    with out.open("a") as fh:
+        fh.write(text + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,373 @@
+"""The offline recovery job behind ``scripts/fit.py``: annotations in, fits and a report out.
+
+Per instance it writes into ``OUT/instances/``: ``<id>.npz`` (parameters), ``<id>.json`` (the
+record: class, camera, parameters, quality, metrics, fitted 2D/3D keypoints, 3D joints, file
+names), meshes (``<id>.obj`` / ``.ply`` / ``.glb``, camera frame, metres), the mimic mesh
+(``<id>_mimic.*``) and ``<id>_overlay.png``. For the run: ``summary.json``, ``summary.csv`` and
+``index.html``. Every file is written atomically and the JSON record last, so an instance is
+finished exactly when its record exists: a re-run skips those (unless ``overwrite``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import json
+import math
+from collections import defaultdict
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from bodymodels import BodyModel, load_model
+from bodymodels.atomic import atomic_savez, atomic_write_bytes, atomic_write_json
+from bodymodels.export import save_mesh
+from bodymodels.layouts import get_layout
+from fitting.camera import project_perspective
+from fitting.config import FitConfig
+from fitting.defaults import default_priors
+from fitting.metrics import pck
+from fitting.overlay import draw_overlay
+from fitting.pipeline import DeMRFitter, PipelineOutput
+from fitting.problem import Observations
+from fitting.readers import AnnotationError, Instance, read_annotations
+from fitting.render import coverage_mask
+from fitting.report import write_reports
+
+__all__ = ["RunConfig", "run_fit", "resolve_holdout", "RunSummary"]
+
+log = logging.getLogger(__name__)
+
+INSTANCE_DIR = "instances"
+
+
+@dataclass
+class RunConfig:
+    """Options of a fitting run (``scripts/fit.py``)."""
+
+    human_model: str = field(default="human", metadata={
+        "help": "human model: a file path, 'smpl' (official, required), 'human' (official if "
+                "registered, else built-in) or 'builtin_human'"})
+    quadruped_model: str = field(default="quadruped", metadata={
+        "help": "quadruped model: a file path, 'smal', 'quadruped' or 'builtin_quadruped'"})
+    layout: str | None = field(default=None, metadata={
+        "help": "keypoint layout of the annotations when it cannot be recognised"})
+    class_override: str | None = field(default=None, metadata={
+        "help": "class of every instance (person, dog, horse, cow, cat, ...)"})
+    default_family: str = field(default="dog", metadata={
+        "help": "family for animals of unknown species"})
+    holdout: tuple[str, ...] = field(default=(), metadata={
+        "help": "keypoints (names or 0-based indices of the input layout) left out of the "
+                "objective and only evaluated"})
+    batch_size: int = field(default=16, metadata={"help": "instances fitted together"})
+    threads: int = field(default=0, metadata={"help": "torch CPU threads (0: torch's default)"})
+    overwrite: bool = field(default=False, metadata={"help": "refit finished instances"})
+    mesh_formats: tuple[str, ...] = field(default=("obj", "glb"), metadata={
+        "help": "mesh files per instance (obj, ply, glb)"})
+    overlays: bool = field(default=True, metadata={"help": "write overlay PNGs"})
+    mimic: bool = field(default=True, metadata={
+        "help": "also fit the other class's body to the sub-keypoints"})
+    fit: FitConfig = field(default_factory=FitConfig)
+
+
+@dataclass
+class RunSummary:
+    """Outcome of :func:`run_fit`: per-instance records and the aggregate metrics."""
+
+    records: list[dict]
+    aggregate: dict
+
+
+def resolve_holdout(names: Iterable[str], layout: str) -> np.ndarray:
+    """(K,) bool mask of held-out keypoints given names or 0-based indices of ``layout``."""
+    lay = get_layout(layout)
+    mask = np.zeros(lay.num_keypoints, bool)
+    for n in names:
+        n = str(n).strip()
+        if not n:
+            continue
+        if n.isdigit():
+            k = int(n)
+            if k >= lay.num_keypoints:
+                raise ValueError(f"holdout index {k} out of range for {layout} "
+                                 f"({lay.num_keypoints} keypoints)")
+            mask[k] = True
+        else:
+            mask[lay.index(n)] = True
+    return mask
+
+
+def _record_path(out: Path, iid: str) -> Path:
+    return out / INSTANCE_DIR / f"{iid}.json"
+
+
+def _failed(inst_id: str, image: str, cls: str | None, reason: str) -> dict:
+    return {"id": inst_id, "image": image, "class": cls, "status": "failed", "reason": reason,
+            "metrics": {}, "files": {}}
+
+
+class _Job:
+    def __init__(self, cfg: RunConfig, out: Path) -> None:
+        self.cfg, self.out = cfg, out
+        if cfg.threads > 0:
+            torch.set_num_threads(cfg.threads)
+        torch.manual_seed(cfg.fit.seed)
+        self.models: dict[str, BodyModel] = {}
+        self.priors: dict[str, tuple] = {}
+        for cls, spec in (("human", cfg.human_model), ("quadruped", cfg.quadruped_model)):
+            model = BodyModel(load_model(spec), torch.float32)
+            self.models[cls] = model
+            self.priors[cls] = default_priors(model)
+            log.info("%s model: %s (%d vertices)", cls, model.name, model.num_vertices)
+        self.fitter = DeMRFitter(self.models, cfg.fit,
+                                 {c: p[0] for c, p in self.priors.items()},
+                                 {c: p[1] for c, p in self.priors.items()})
+
+    # ---------------------------------------------------------------- one batch
+    def fit_batch(self, insts: list[Instance]) -> list[dict]:
+        cls = insts[0].body_class
+        layout = insts[0].layout
+        model = self.models[cls]
+        records: dict[int, dict] = {}
+        images, masks, keep = {}, {}, []
+        for i, inst in enumerate(insts):
+            try:
+                hw = inst.check_image()
+                images[i] = inst.load_image() if self.cfg.overlays else None
+                masks[i] = inst.mask.load() if inst.mask is not None else None
+                if masks[i] is not None and masks[i].shape != tuple(hw):
+                    raise AnnotationError(f"mask {masks[i].shape} does not match image {hw}",
+                                          inst.source)
+                keep.append((i, hw))
+            except (AnnotationError, OSError, ValueError) as exc:
+                records[i] = _failed(inst.id, str(inst.image_path), inst.family or cls, str(exc))
+        if keep:
+            sub = [insts[i] for i, _ in keep]
+            obs = self._observations(sub, [hw for _, hw in keep], [masks[i] for i, _ in keep])
+            result = self.fitter.fit(obs, cls, mimic=self.cfg.mimic)
+            for k, (i, hw) in enumerate(keep):
+                records[i] = self._write_instance(insts[i], k, obs, result, images.get(i),
+                                                  masks[i], model)
+        return [records[i] for i in range(len(insts))]
+
+    def _observations(self, insts: list[Instance], sizes, masks) -> Observations:
+        layout = insts[0].layout
+        hold = resolve_holdout(self.cfg.holdout, layout)
+        kp = torch.tensor(np.stack([x.keypoints for x in insts]), dtype=torch.float64)
+        ev = torch.tensor(np.stack([x.confidence for x in insts]), dtype=torch.float64)
+        conf = ev.clone()
+        conf[:, torch.as_tensor(hold)] = 0.0
+        boxes = []
+        for x, (h, w) in zip(insts, sizes, strict=True):
+            if x.bbox is not None and x.bbox[2] > 0 and x.bbox[3] > 0:
+                boxes.append(x.bbox)
+            else:
+                vis = x.confidence > 0
+                if vis.sum() >= 2:
+                    lo, hi = x.keypoints[vis].min(0), x.keypoints[vis].max(0)
+                    boxes.append((*lo, *(hi - lo)))
+                else:
+                    boxes.append((0.0, 0.0, float(w), float(h)))
+        cls_idx = None
+        prior = self.priors[insts[0].body_class][0]
+        if prior is not None:
+            idx = []
+            for x in insts:
+                try:
+                    idx.append(prior.class_index(x.family) if x.family else -1)
+                except (KeyError, ValueError):
+                    idx.append(-1)
+            cls_idx = torch.tensor(idx)
+        return Observations(
+            layout=layout, keypoints=kp, confidence=conf, eval_confidence=ev,
+            image_size=torch.tensor(sizes, dtype=torch.float64),
+            bbox=torch.tensor(boxes, dtype=torch.float64), masks=list(masks), class_index=cls_idx,
+        )
+
+    # ---------------------------------------------------------------- outputs
+    def _write_instance(self, inst: Instance, k: int, obs: Observations, res: PipelineOutput,
+                        image: np.ndarray | None, mask: np.ndarray | None,
+                        model: BodyModel) -> dict:
+        q = res.primary.quality[k]
+        cls = inst.family or inst.body_class
+        if q.status != "ok":
+            return _failed(inst.id, str(inst.image_path), cls, q.reason)
+        d = self.out / INSTANCE_DIR
+        p = res.primary.params
+        with torch.no_grad():
+            body = model(p.betas[k : k + 1].float(), p.pose[k : k + 1].float(),
+                         p.transl[k : k + 1].float())
+        verts = body.vertices[0].double()
+        h, w = (int(v) for v in obs.image_size[k])
+        principal = torch.tensor([[w / 2, h / 2]], dtype=torch.float64)
+        vpx, depth = project_perspective(verts[None], p.focal[k : k + 1].double(), principal)
+        files: dict[str, str] = {}
+        for fmt in self.cfg.mesh_formats:
+            files[f"mesh_{fmt}"] = save_mesh(d / f"{inst.id}.{fmt}", verts.numpy(),
+                                             model.faces.numpy()).name
+        metrics = self._metrics(inst, k, obs, res, vpx, depth, mask, model)
+        mimic = None
+        arrays = {"betas": p.betas[k].numpy(), "pose": p.pose[k].numpy(),
+                  "transl": p.transl[k].numpy(), "focal": np.array(float(p.focal[k])),
+                  "vertices": verts.numpy().astype(np.float32)}
+        if res.mimic is not None and res.mimic.quality[k].status == "ok":
+            mp, mq = res.mimic.params, res.mimic.quality[k]
+            other = "quadruped" if inst.body_class == "human" else "human"
+            mm = self.models[other]
+            with torch.no_grad():
+                mb = mm(mp.betas[k : k + 1].float(), mp.pose[k : k + 1].float(),
+                        mp.transl[k : k + 1].float())
+            for fmt in self.cfg.mesh_formats:
+                files[f"mimic_mesh_{fmt}"] = save_mesh(
+                    d / f"{inst.id}_mimic.{fmt}", mb.vertices[0].numpy(), mm.faces.numpy(),
+                    color=(120, 160, 255)).name
+            mimic = {"model": mm.name, "layout": res.mimic_layout,
+                     "params": {"betas": mp.betas[k], "pose": mp.pose[k], "transl": mp.transl[k]},
+                     "quality": dataclasses.asdict(mq)}
+            arrays.update(mimic_betas=mp.betas[k].numpy(), mimic_pose=mp.pose[k].numpy(),
+                          mimic_transl=mp.transl[k].numpy())
+        atomic_savez(d / f"{inst.id}.npz", arrays)
+        files["params"] = f"{inst.id}.npz"
+        if image is not None:
+            hold = resolve_holdout(self.cfg.holdout, inst.layout)
+            pic = draw_overlay(image, vpx[0].numpy(), depth[0].numpy(), verts.numpy(),
+                               model.faces.numpy(), inst.layout, inst.keypoints,
+                               inst.confidence, res.primary.keypoints_2d[k].numpy(), hold, mask)
+            ok, png = cv2.imencode(".png", cv2.cvtColor(pic, cv2.COLOR_RGB2BGR))
+            if ok:
+                atomic_write_bytes(d / f"{inst.id}_overlay.png", png.tobytes())
+                files["overlay"] = f"{inst.id}_overlay.png"
+        quality = dataclasses.asdict(q)
+        quality["score"] = _score(metrics)
+        record = {
+            "id": inst.id, "image": str(inst.image_path), "class": cls,
+            "body_class": inst.body_class, "layout": inst.layout, "status": "ok", "reason": "",
+            "source": str(inst.source), "model": model.name,
+            "camera": {"focal": float(p.focal[k]), "principal": [w / 2, h / 2],
+                       "image_size": [h, w], "frame": "camera: +X right, +Y down, +Z forward"},
+            "params": {"betas": p.betas[k], "pose": p.pose[k], "transl": p.transl[k]},
+            "quality": quality, "metrics": metrics,
+            "keypoints_2d": res.primary.keypoints_2d[k], "keypoints_3d": res.primary.keypoints_3d[k],
+            "joints_3d": res.primary.joints_3d[k], "mimic": mimic, "files": files,
+        }
+        record = _to_lists(record)
+        atomic_write_json(_record_path(self.out, inst.id), record)
+        return record
+
+    def _metrics(self, inst, k, obs, res, vpx, depth, mask, model) -> dict:
+        gt = obs.keypoints[k : k + 1]
+        pred = res.primary.keypoints_2d[k : k + 1].double()
+        ev = obs.eval_confidence[k : k + 1] > 0
+        fitted = obs.confidence[k : k + 1] > 0
+        held = ev & ~fitted
+        if mask is not None and mask.any():
+            norm = torch.tensor([math.sqrt(float(mask.sum()))], dtype=torch.float64)
+            cov = coverage_mask(vpx, model.faces, mask.shape)[0].numpy()
+            iou = float((cov & mask).sum() / max(1, (cov | mask).sum()))
+        else:
+            norm = obs.bbox[k : k + 1, 2:].max(-1).values
+            iou = float("nan")
+        err = (pred - gt).norm(dim=-1)[0]
+        out = {
+            "iou": iou,
+            "pck@0.1": float(pck(pred, gt, ev, 0.1, norm)[0]),
+            "pck@0.15": float(pck(pred, gt, ev, 0.15, norm)[0]),
+            "kp_err_px": float(err[ev[0]].mean()) if ev.any() else float("nan"),
+            "fitted_pck@0.15": float(pck(pred, gt, fitted, 0.15, norm)[0]),
+            "pck_norm": "sqrt(mask area)" if mask is not None and mask.any() else "bbox max side",
+        }
+        if held.any():
+            out["holdout_pck@0.15"] = float(pck(pred, gt, held, 0.15, norm)[0])
+            out["holdout_pck@0.1"] = float(pck(pred, gt, held, 0.1, norm)[0])
+        return out
+
+
+def _score(metrics: dict) -> float:
+    """Quality score in [0, 1] (higher is better): fitted-keypoint PCK@0.15 times IoU if known."""
+    s = metrics.get("fitted_pck@0.15", float("nan"))
+    iou = metrics.get("iou", float("nan"))
+    if math.isfinite(iou):
+        s = s * iou
+    return float(s) if math.isfinite(s) else 0.0
+
+
+def _to_lists(obj):
+    if isinstance(obj, dict):
+        return {k: _to_lists(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_to_lists(v) for v in obj]
+    if torch.is_tensor(obj):
+        return obj.detach().cpu().tolist()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    return obj
+
+
+def run_fit(annotations: str | Path, out_dir: str | Path, images_dir: str | Path | None = None,
+            cfg: RunConfig | None = None, progress: bool = True) -> RunSummary:
+    """Fit every instance of an annotation file (or folder) and write the results.
+
+    Args:
+        annotations: StanfordExtra / COCO / MPII / OpenPose / DeMR simple JSON, or a folder.
+        out_dir: output folder (created; finished instances in it are skipped unless
+            ``cfg.overwrite``).
+        images_dir: image folder (default: resolved relative to the annotation file).
+        cfg: run options.
+        progress: show a progress bar.
+
+    Returns:
+        :class:`RunSummary` of all instances (including earlier runs' finished ones).
+    """
+    cfg = cfg or RunConfig()
+    out = Path(out_dir)
+    (out / INSTANCE_DIR).mkdir(parents=True, exist_ok=True)
+    insts, failures = read_annotations(
+        annotations, images_dir, layout=cfg.layout, class_override=cfg.class_override,
+        errors="collect", default_family=cfg.default_family,
+    )
+    records: dict[str, dict] = {}
+    for f in failures:
+        iid = f"unreadable_{len(records)}"
+        records[iid] = _failed(iid, "", None, str(f))
+        log.warning("skipping record: %s", f)
+    todo: dict[tuple[str, str], list[Instance]] = defaultdict(list)
+    for inst in insts:
+        rp = _record_path(out, inst.id)
+        if rp.exists() and not cfg.overwrite:
+            try:
+                rec = json.loads(rp.read_text())
+                if rec.get("status") == "ok":  # failed instances are retried
+                    records[inst.id] = rec
+                    continue
+            except (OSError, ValueError):
+                log.warning("%s is unreadable; refitting %s", rp, inst.id)
+        todo[(inst.body_class, inst.layout)].append(inst)
+    n_todo = sum(len(v) for v in todo.values())
+    log.info("%d instances (%d finished earlier, %d unreadable records), %d to fit",
+             len(insts), len(insts) - n_todo, len(failures), n_todo)
+    job = _Job(cfg, out) if n_todo else None
+    bar = None
+    if progress and n_todo:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n_todo, unit="inst", desc="fitting", dynamic_ncols=True)
+    for group in todo.values():
+        for s in range(0, len(group), cfg.batch_size):
+            batch = group[s : s + cfg.batch_size]
+            for inst, rec in zip(batch, job.fit_batch(batch), strict=True):
+                records[inst.id] = rec
+                if rec["status"] != "ok":
+                    log.warning("%s failed: %s", inst.id, rec["reason"])
+                    atomic_write_json(_record_path(out, inst.id), rec)
+            if bar is not None:
+                bar.update(len(batch))
+    if bar is not None:
+        bar.close()
+    ordered = [records[i.id] for i in insts if i.id in records]
+    ordered += [r for k, r in records.items() if k.startswith("unreadable_")]
+    aggregate = write_reports(out, ordered)
+    return RunSummary(ordered, aggregate)
