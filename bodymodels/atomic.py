@@ -36,6 +36,7 @@ def atomic_write(path: str | Path, writer: Callable[[Path], None], suffix: str =
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=f".tmp{suffix}")
     os.close(fd)
+    os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600 files; give the usual permissions
     try:
         writer(Path(tmp))
         with open(tmp, "rb+") as fh:
@@ -44,6 +45,12 @@ def atomic_write(path: str | Path, writer: Callable[[Path], None], suffix: str =
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:

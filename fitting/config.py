@@ -29,7 +29,7 @@ class LossWeights:
     subkeypoints: float = field(
         default=1.0, metadata={"help": "sub-keypoint term of the mimic (other-class) body"}
     )
-    silhouette: float = field(default=0.2, metadata={"help": "silhouette negative IoU"})
+    silhouette: float = field(default=1.0, metadata={"help": "silhouette negative IoU"})
     shape_prior: float = field(
         default=1e-3, metadata={"help": "class-selective shape prior (squared Mahalanobis)"}
     )
@@ -66,7 +66,7 @@ class FitConfig:
         default=160, metadata={"help": "pose+shape iterations on the chosen hypothesis"}
     )
     silhouette_iterations: int = field(
-        default=60, metadata={"help": "pose+shape+silhouette iterations (when a mask is given)"}
+        default=100, metadata={"help": "pose+shape+silhouette iterations (when a mask is given)"}
     )
     mimic_iterations: int = field(
         default=120, metadata={"help": "iterations fitting the mimic body (0 disables it)"}

@@ -44,7 +44,8 @@ def _background(h: int, w: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def make_examples(out_dir: str | Path, models: dict[str, BodyModel], shape_priors: dict,
-                  seed: int = 0, image_size: tuple[int, int] = (240, 320)) -> Path:
+                  seed: int = 0, image_size: tuple[int, int] = (240, 320),
+                  names: tuple[str, ...] | None = None) -> Path:
     """Render the examples into ``out_dir`` and write ``out_dir/annotations.json``.
 
     Args:
@@ -53,6 +54,7 @@ def make_examples(out_dir: str | Path, models: dict[str, BodyModel], shape_prior
         shape_priors: per class a ``ClassShapePrior`` (quadruped families) or None.
         seed: random seed.
         image_size: (H, W).
+        names: subset of :data:`EXAMPLES` names to make (default all).
 
     Returns:
         Path of the annotation file.
@@ -62,6 +64,8 @@ def make_examples(out_dir: str | Path, models: dict[str, BodyModel], shape_prior
     h, w = image_size
     records = []
     for k, (name, cls, family, layout) in enumerate(EXAMPLES):
+        if names is not None and name not in names:
+            continue
         model = models[cls]
         betas = None
         prior = shape_priors.get(cls)

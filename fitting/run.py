@@ -111,14 +111,18 @@ def _failed(inst_id: str, image: str, cls: str | None, reason: str) -> dict:
 
 
 class _Job:
-    def __init__(self, cfg: RunConfig, out: Path) -> None:
+    def __init__(self, cfg: RunConfig, out: Path, classes: set[str]) -> None:
         self.cfg, self.out = cfg, out
         if cfg.threads > 0:
             torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.fit.seed)
         self.models: dict[str, BodyModel] = {}
         self.priors: dict[str, tuple] = {}
+        if cfg.mimic:
+            classes = classes | {"human", "quadruped"}
         for cls, spec in (("human", cfg.human_model), ("quadruped", cfg.quadruped_model)):
+            if cls not in classes:
+                continue
             model = BodyModel(load_model(spec), torch.float32)
             self.models[cls] = model
             self.priors[cls] = default_priors(model)
@@ -349,7 +353,7 @@ def run_fit(annotations: str | Path, out_dir: str | Path, images_dir: str | Path
     n_todo = sum(len(v) for v in todo.values())
     log.info("%d instances (%d finished earlier, %d unreadable records), %d to fit",
              len(insts), len(insts) - n_todo, len(failures), n_todo)
-    job = _Job(cfg, out) if n_todo else None
+    job = _Job(cfg, out, {c for c, _ in todo}) if n_todo else None
     bar = None
     if progress and n_todo:
         from tqdm import tqdm

@@ -12,7 +12,15 @@ import numpy as np
 
 from bodymodels.quadruped_gen.skeleton import BodyGeometry, Primitive
 
-__all__ = ["primitive_distance", "primitive_local", "smooth_min", "body_field", "field_gradient"]
+__all__ = [
+    "primitive_distance",
+    "primitive_local",
+    "smooth_min",
+    "body_field",
+    "grid_field",
+    "part_fields",
+    "field_gradient",
+]
 
 
 def primitive_local(prim: Primitive, points: np.ndarray) -> np.ndarray:
@@ -54,16 +62,34 @@ def smooth_min(a: np.ndarray, b: np.ndarray, k: float) -> np.ndarray:
     return np.minimum(a, b) - h * h * k * 0.25
 
 
-def _group_field(prims: list[Primitive], points: np.ndarray) -> np.ndarray:
-    f = None
+_FAR = 1e3  # stands for "far outside" where a primitive is culled
+
+
+def _primitive_box(prim: Primitive, margin: float) -> tuple[np.ndarray, np.ndarray]:
+    r = max(prim.a0, prim.b0, prim.a1, prim.b1, prim.c0, prim.c1) + margin
+    lo = np.minimum(prim.p0, prim.p1) - r
+    hi = np.maximum(prim.p0, prim.p1) + r
+    return lo, hi
+
+
+def _group_field(prims: list[Primitive], points: np.ndarray, margin: float) -> np.ndarray:
+    f = np.full(len(points), _FAR)
     for p in prims:
-        d = primitive_distance(p, points)
-        f = d if f is None else smooth_min(f, d, p.k)
+        lo, hi = _primitive_box(p, margin)
+        inside = np.all((points >= lo) & (points <= hi), axis=1)
+        if not inside.any():
+            continue
+        d = np.full(len(points), _FAR)
+        d[inside] = primitive_distance(p, points[inside])
+        f = smooth_min(f, d, p.k)
     return f
 
 
 def body_field(geom: BodyGeometry, points: np.ndarray, chunk: int = 200_000) -> np.ndarray:
     """Signed field of the whole body at (N,3) points (metres; negative inside).
+
+    Primitives are evaluated only inside their bounding box grown by the largest blend
+    radius; farther away they cannot change the union near the surface.
 
     Args:
         geom: the body.
@@ -71,23 +97,81 @@ def body_field(geom: BodyGeometry, points: np.ndarray, chunk: int = 200_000) -> 
         chunk: points evaluated per batch (memory bound).
 
     Returns:
-        (N,) field values.
+        (N,) field values (large positive far from the body).
     """
     points = np.asarray(points, dtype=np.float64)
     groups: dict[str, list[Primitive]] = {}
     for p in geom.primitives:
         groups.setdefault(p.group, []).append(p)
+    margin = 1.05 * max([p.k for p in geom.primitives] + list(geom.group_k.values()))
     out = np.empty(len(points))
     for i in range(0, len(points), chunk):
         pts = points[i : i + chunk]
-        core = _group_field(groups["core"], pts)
+        core = _group_field(groups["core"], pts, margin)
         total = core.copy()
         for g, prims in groups.items():
             if g == "core":
                 continue
-            total = np.minimum(total, smooth_min(core, _group_field(prims, pts), geom.group_k[g]))
+            gf = _group_field(prims, pts, margin)
+            total = np.minimum(total, smooth_min(core, gf, geom.group_k[g]))
         out[i : i + chunk] = total
     return out
+
+
+def part_fields(geom: BodyGeometry, points: np.ndarray) -> dict[str, np.ndarray]:
+    """Field of each part joined to the core, at (N,3) points.
+
+    Returns:
+        group name -> (N,) values; ``"core"`` is the core alone, every other group ``g`` is
+        ``smooth_min(core, g, group_k[g])``. Their minimum is :func:`body_field`.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    groups: dict[str, list[Primitive]] = {}
+    for p in geom.primitives:
+        groups.setdefault(p.group, []).append(p)
+    margin = 1.05 * max([p.k for p in geom.primitives] + list(geom.group_k.values()))
+    core = _group_field(groups["core"], points, margin)
+    out = {"core": core}
+    for g, prims in groups.items():
+        if g != "core":
+            out[g] = smooth_min(core, _group_field(prims, points, margin), geom.group_k[g])
+    return out
+
+
+def grid_field(
+    geom: BodyGeometry, xs: np.ndarray, ys: np.ndarray, zs: np.ndarray, coarse: int = 4
+) -> np.ndarray:
+    """:func:`body_field` on the grid ``xs x ys x zs``, exact only near the surface.
+
+    The field is first sampled every ``coarse`` grid steps and interpolated; grid points whose
+    interpolated value lies within a band of 2.5 coarse steps of the surface are evaluated
+    exactly. Farther points keep the interpolated value, whose sign is right, which is all
+    marching cubes needs there.
+
+    Returns:
+        (len(xs), len(ys), len(zs)) field values.
+    """
+    from scipy.ndimage import map_coordinates
+
+    step = float(xs[1] - xs[0])
+    cx, cy, cz = xs[::coarse], ys[::coarse], zs[::coarse]
+    cx = np.append(cx, cx[-1] + coarse * step)
+    cy = np.append(cy, cy[-1] + coarse * step)
+    cz = np.append(cz, cz[-1] + coarse * step)
+    cgrid = np.stack(np.meshgrid(cx, cy, cz, indexing="ij"), axis=-1).reshape(-1, 3)
+    cval = body_field(geom, cgrid).reshape(len(cx), len(cy), len(cz))
+    idx = (
+        np.stack(
+            np.meshgrid(np.arange(len(xs)), np.arange(len(ys)), np.arange(len(zs)), indexing="ij"),
+            axis=0,
+        ).reshape(3, -1)
+        / coarse
+    )
+    val = map_coordinates(cval, idx, order=1, mode="nearest")
+    band = np.abs(val) < 2.5 * coarse * step
+    fine = np.stack(np.meshgrid(xs, ys, zs, indexing="ij"), axis=-1).reshape(-1, 3)
+    val[band] = body_field(geom, fine[band])
+    return val.reshape(len(xs), len(ys), len(zs))
 
 
 def field_gradient(geom: BodyGeometry, points: np.ndarray, eps: float = 1e-4) -> np.ndarray:

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bodymodels.quadruped_gen.implicit import body_field
+from bodymodels.quadruped_gen.implicit import grid_field
 from bodymodels.quadruped_gen.skeleton import BodyGeometry
 
 __all__ = ["SymmetricMesh", "mesh_body", "mesh_stats", "boundary_loops"]
@@ -58,8 +58,7 @@ def _half_surface(geom: BodyGeometry, voxel: float) -> tuple[np.ndarray, np.ndar
     xs = np.arange(0.0, hi[0] + voxel, voxel)
     ys = np.arange(lo[1], hi[1] + voxel, voxel)
     zs = np.arange(lo[2], hi[2] + voxel, voxel)
-    grid = np.stack(np.meshgrid(xs, ys, zs, indexing="ij"), axis=-1).reshape(-1, 3)
-    vol = body_field(geom, grid).reshape(len(xs), len(ys), len(zs))
+    vol = grid_field(geom, xs, ys, zs)
     verts, faces, _, _ = marching_cubes(vol, level=0.0, spacing=(voxel, voxel, voxel))
     verts = verts + np.array([0.0, ys[0], zs[0]])
     verts[np.abs(verts[:, 0]) < 1e-9, 0] = 0.0
@@ -90,7 +89,9 @@ def boundary_loops(faces: np.ndarray) -> list[np.ndarray]:
     return loops
 
 
-def _coarsen_boundary(verts: np.ndarray, faces: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+def _coarsen_boundary(
+    verts: np.ndarray, faces: np.ndarray, h: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Remove boundary vertices until boundary edges are about ``h`` long.
 
     Walking along each loop, a vertex is merged into its successor when the edge that would
@@ -139,11 +140,18 @@ def _coarsen_boundary(verts: np.ndarray, faces: np.ndarray, h: float) -> tuple[n
     return verts[used], remap[faces_arr]
 
 
-def _remesh(verts: np.ndarray, faces: np.ndarray, h: float, iters: int) -> tuple[np.ndarray, np.ndarray]:
+def _remesh(
+    verts: np.ndarray, faces: np.ndarray, h: float, iters: int
+) -> tuple[np.ndarray, np.ndarray]:
     from gpytoolbox import remesh_botsch
 
-    u, g = remesh_botsch(np.ascontiguousarray(verts, dtype=np.float64),
-                         np.ascontiguousarray(faces, dtype=np.int32), iters, float(h), True)
+    u, g = remesh_botsch(
+        np.ascontiguousarray(verts, dtype=np.float64),
+        np.ascontiguousarray(faces, dtype=np.int32),
+        iters,
+        float(h),
+        True,
+    )
     return np.asarray(u, dtype=np.float64), np.asarray(g, dtype=np.int64)
 
 
@@ -193,8 +201,9 @@ def mesh_stats(verts: np.ndarray, faces: np.ndarray) -> dict[str, float]:
     }
 
 
-def mesh_body(geom: BodyGeometry, target_vertices: int = 3600, voxel: float | None = None,
-              iters: int = 10) -> SymmetricMesh:
+def mesh_body(
+    geom: BodyGeometry, target_vertices: int = 3600, voxel: float | None = None, iters: int = 10
+) -> SymmetricMesh:
     """Mesh the body's implicit surface to about ``target_vertices`` vertices.
 
     Args:
@@ -209,7 +218,8 @@ def mesh_body(geom: BodyGeometry, target_vertices: int = 3600, voxel: float | No
     voxel = voxel or geom.anatomy.body_length / 220.0
     hv, hf = _half_surface(geom, voxel)
     tri = hv[hf]
-    area_half = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area_half = 0.5 * np.linalg.norm(cross, axis=1).sum()
     # Botsch-Kobbelt's mean edge ends near 0.7 h: aim the target length accordingly
     h = 1.45 * float(np.sqrt(2 * (2 * area_half) / (np.sqrt(3) * target_vertices)))
     mesh = None

@@ -132,7 +132,7 @@ class Anatomy:
 MESHING_EXAGGERATION = {
     "ear_size": 1.45,
     "ear_thickness": 2.4,
-    "tail_radius": 2.2,
+    "tail_radius": 1.7,
     "tail_length": 1.15,
     "paw": 1.3,
     "leg_radius": 1.15,
@@ -196,8 +196,18 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 def _capsule(
-    name: str, group: str, p0, p1, side, a0: float, b0: float, a1: float, b1: float, k: float,
-    c0: float | None = None, c1: float | None = None,
+    name: str,
+    group: str,
+    p0,
+    p1,
+    side,
+    a0: float,
+    b0: float,
+    a1: float,
+    b1: float,
+    k: float,
+    c0: float | None = None,
+    c1: float | None = None,
 ) -> Primitive:
     p0 = np.asarray(p0, dtype=np.float64)
     p1 = np.asarray(p1, dtype=np.float64)
@@ -213,8 +223,9 @@ def _capsule(
     )  # fmt: skip
 
 
-def _ellipsoid(name: str, group: str, center, u, side, ru: float, rs: float, rn: float,
-               k: float) -> Primitive:
+def _ellipsoid(
+    name: str, group: str, center, u, side, ru: float, rs: float, rn: float, k: float
+) -> Primitive:
     u = _unit(u)
     s = np.asarray(side, dtype=np.float64)
     s = _unit(s - s.dot(u) * u)
@@ -249,13 +260,6 @@ class BodyGeometry:
     group_k: dict[str, float]
     landmarks: dict[str, np.ndarray]
     bone_ends: dict[int, list[np.ndarray]] = field(default_factory=dict)
-
-
-def _interp_profile(z: float, stations: np.ndarray) -> tuple[float, float, float]:
-    """Torso (centre y, half-depth, half-width) at ``z`` from (z, y, b, a) stations."""
-    order = np.argsort(stations[:, 0])
-    st = stations[order]
-    return tuple(float(np.interp(z, st[:, 0], st[:, i])) for i in (1, 2, 3))  # type: ignore
 
 
 def build_geometry(anat: Anatomy, meshing: bool = False) -> BodyGeometry:
@@ -295,29 +299,32 @@ def build_geometry(anat: Anatomy, meshing: bool = False) -> BodyGeometry:
     st_front = (z_ps - 0.30 * depth, y_sternum + 0.56 * depth, 0.36 * depth, 0.80 * hw_chest)
     st_chest = (0.60 * bl, y_sternum + 0.50 * depth, 0.50 * depth, hw_chest)
     st_waist = (0.32 * bl, y_top_waist - 0.5 * waist_depth, 0.5 * waist_depth, 0.88 * hw_chest)
-    st_hip = (0.02 * bl, h_croup - 0.02 * depth - 0.5 * hip_depth, 0.5 * hip_depth, hw_hip)
-    st_rear = (z_but + 0.26 * hip_depth, h_croup - 0.08 * depth - 0.46 * hip_depth,
+    st_hip = (0.0, h_croup - 0.02 * depth - 0.5 * hip_depth, 0.5 * hip_depth, hw_hip)
+    st_rear = (z_but + 0.14 * hip_depth, h_croup - 0.08 * depth - 0.46 * hip_depth,
                0.40 * hip_depth, 0.82 * hw_hip)  # fmt: skip
     stations = np.array([st_rear, st_hip, st_waist, st_chest, st_front])
     prims: list[Primitive] = []
-    k_torso = 0.22 * depth
+    k_torso = 0.06 * depth
     names = ["torso_rump", "torso_loin", "torso_belly", "torso_chest"]
     for i, nm in enumerate(names):
         za, ya, ba, aa = stations[i]
         zb, yb, bb, ab = stations[i + 1]
         prims.append(_capsule(
             nm, "core", (0, ya, za), (0, yb, zb), x_ax, aa, ba, ab, bb, k_torso,
-            c0=0.75 * ba if i == 0 else None, c1=0.8 * bb if i == 3 else None,
+            c0=0.35 * ba if i == 0 else None, c1=0.8 * bb if i == 3 else None,
         ))  # fmt: skip
 
     # ---------------------------------------------------------------- spine joints
     joints = np.zeros((35, 3))
+    # Joints are fixed local points of a host primitive (axial fraction, lateral and dorsal
+    # fractions of the local half-axes), so the template deformation carries them exactly.
+    loin = prims[1]
     y_hip = st_hip[1] - 0.05 * hip_depth
-    joints[0] = (0.0, y_hip, 0.0)
-    spine_z = np.linspace(0.13, 0.68, 6) * bl
-    for j, z in zip(range(1, 7), spine_z, strict=True):
-        yc, b, _ = _interp_profile(z, stations)
-        joints[j] = (0.0, yc + 0.45 * b, z)
+    joints[0] = _local_point(loin, 0.0, 0.0, -0.10)
+    joints[17] = _local_point(loin, 0.0, 0.62, -0.10)
+    for j, (pi, t) in zip(range(1, 7), ((1, 0.40), (1, 0.80), (2, 0.20), (2, 0.60), (3, 0.0),
+                                         (3, 0.40)), strict=True):  # fmt: skip
+        joints[j] = _local_point(prims[pi], t, 0.0, 0.45)
 
     # ---------------------------------------------------------------- neck and head
     na = np.radians(anat.neck_angle)
@@ -332,19 +339,19 @@ def build_geometry(anat: Anatomy, meshing: bool = False) -> BodyGeometry:
     hdir = np.array([0.0, -np.sin(ha), np.cos(ha)])
     hup = np.array([0.0, np.cos(ha), np.sin(ha)])
     cran_lat = 0.5 * anat.head_width * hl
-    cran_up = 0.92 * cran_lat
-    neck_top_b = min(0.62 * nb, 1.15 * cran_up)
+    cran_up = 1.0 * cran_lat
+    neck_top_b = min(0.75 * nb, 1.1 * cran_up)
     prims.append(_capsule(
-        "neck", "core", joints[15] - 0.35 * neck_len * ndir, joints[16] - 0.05 * hl * hdir,
+        "neck", "core", joints[15] - 0.35 * neck_len * ndir, joints[16],
         x_ax, 0.78 * nb, nb, 0.85 * neck_top_b, neck_top_b, 0.30 * nb,
     ))  # fmt: skip
     head = joints[16]
     l_cran = (1.0 - anat.muzzle) * hl
     cran_c = head + 0.42 * l_cran * hdir + 0.28 * cran_up * hup
-    prims.append(_ellipsoid("cranium", "core", cran_c, hdir, x_ax, 0.62 * l_cran + 0.1 * cran_up,
+    prims.append(_ellipsoid("cranium", "core", cran_c, hdir, x_ax, 0.70 * l_cran,
                             cran_lat, cran_up, 0.35 * cran_up))  # fmt: skip
     mz_a1 = anat.muzzle_width * cran_lat
-    mz_b1 = 0.95 * mz_a1
+    mz_b1 = 1.05 * mz_a1
     stop = head + l_cran * hdir
     mz_c1 = 0.9 * min(mz_a1, mz_b1)
     nose_c = head + (hl - mz_c1) * hdir - 0.05 * cran_up * hup
@@ -355,14 +362,14 @@ def build_geometry(anat: Anatomy, meshing: bool = False) -> BodyGeometry:
     hinge = head + 0.40 * l_cran * hdir - 0.55 * cran_up * hup
     joints[32] = hinge
     chin_c = head + (hl - 2.2 * mz_c1) * hdir - (0.75 * mz_b1) * hup
-    jaw_b1 = 0.45 * mz_b1
+    jaw_b1 = 0.50 * mz_b1
     prims.append(_capsule(
-        "jaw", "core", hinge, chin_c, x_ax, 0.62 * cran_lat, 0.34 * cran_up, 0.72 * mz_a1,
+        "jaw", "core", hinge, chin_c, x_ax, 0.66 * cran_lat, 0.40 * cran_up, 0.75 * mz_a1,
         jaw_b1, 0.18 * cran_up,
     ))  # fmt: skip
 
     # ---------------------------------------------------------------- ears
-    el = anat.ear_length * hl * e("ear_size") / e("head")
+    el = 1.15 * anat.ear_length * hl * e("ear_size") / e("head")
     ear_base = head + 0.30 * l_cran * hdir + 0.80 * cran_up * hup + 0.50 * cran_lat * x_ax
     joints[33] = ear_base
     theta = float(np.clip(anat.ear_angle, -1.0, 1.0))
@@ -379,7 +386,7 @@ def build_geometry(anat: Anatomy, meshing: bool = False) -> BodyGeometry:
     u_ear = tilt @ u_ear
     s_ear = tilt @ s_ear
     ea0 = 0.5 * anat.ear_width * el
-    eb0 = max(0.07 * ea0, 0.0025 * bl) * e("ear_thickness")
+    eb0 = max(0.12 * ea0, 0.004 * bl) * e("ear_thickness")
     ear = _capsule(
         "ear_l", "ear_l", ear_base - 0.18 * el * u_ear, ear_base + 0.82 * el * u_ear, s_ear,
         ea0, eb0, 0.28 * ea0, 0.6 * eb0, 0.25 * eb0, c1=0.28 * ea0,
@@ -410,7 +417,6 @@ def build_geometry(anat: Anatomy, meshing: bool = False) -> BodyGeometry:
 
     # ---------------------------------------------------------------- rear leg (left)
     x_rear = 0.78 * hw_hip
-    joints[17] = (0.62 * hw_hip, y_hip, 0.0)
     joints[18] = (x_rear, 0.60 * y_hip, 0.17 * y_hip)
     y_hock = anat.hock_height * y_hip
     joints[19] = (x_rear, y_hock, -0.14 * y_hip)
@@ -418,8 +424,8 @@ def build_geometry(anat: Anatomy, meshing: bool = False) -> BodyGeometry:
     joints[20] = (x_rear, y_rfoot, joints[19][2] + 0.04 * y_hock)
     rear_paw_c = _paw_centre(joints[20], 0.95 * paw_r, y_rfoot)
     legs_rear = [
-        _capsule("thigh_l", "leg_rl", joints[17] + (0, 0.12 * hip_depth, -0.06 * bl), joints[18],
-                 x_ax, 2.3 * lt, 3.0 * lt, 1.45 * lt, 1.7 * lt, 0.6 * lt),
+        _capsule("thigh_l", "leg_rl", joints[17] + (0, 0.12 * hip_depth, -0.035 * bl), joints[18],
+                 x_ax, 2.3 * lt, 2.7 * lt, 1.45 * lt, 1.7 * lt, 0.6 * lt),
         _capsule("gaskin_l", "leg_rl", joints[18], joints[19], x_ax, 1.3 * lt, 1.5 * lt,
                  0.72 * lt, 0.85 * lt, 0.45 * lt),
         _capsule("mtars_l", "leg_rl", joints[19], joints[20], x_ax, 0.70 * lt, 0.78 * lt,
@@ -432,7 +438,10 @@ def build_geometry(anat: Anatomy, meshing: bool = False) -> BodyGeometry:
     tl = anat.tail_length * bl * e("tail_length")
     tr = anat.tail_thickness * bl * e("tail_radius")
     ta = np.radians(anat.tail_angle)
-    tail_base = np.array([0.0, h_croup - 0.14 * hip_depth - 0.5 * tr, z_but + 0.10 * hip_depth])
+    # the tail leaves the top of the blunt rear end of the rump
+    # the tail leaves the top of the (blunt) rear end, level with the point of buttock
+    tail_base = np.array([0.0, h_croup - 0.12 * hip_depth - 0.5 * tr, z_but + 0.3 * tr])
+    dir0 = np.array([0.0, np.sin(ta), -np.cos(ta)])
     joints[25] = tail_base
     pts = [tail_base]
     seg = tl / 7.0
@@ -444,7 +453,7 @@ def build_geometry(anat: Anatomy, meshing: bool = False) -> BodyGeometry:
         joints[25 + i] = pts[i]
     radii = tr * np.interp(np.arange(8) / 7.0, [0.0, 1.0], [1.0, anat.tail_taper])
     tail_prims = [_capsule(
-        "tail_root", "tail", tail_base + np.array([0.0, -0.1 * tr, 0.9 * tr]), pts[1], x_ax,
+        "tail_root", "tail", tail_base - 0.5 * seg * dir0, pts[1], x_ax,
         1.15 * radii[0], radii[0], radii[1], radii[1], 0.5 * tr,
     )]  # fmt: skip
     for i in range(1, 7):
@@ -458,8 +467,17 @@ def build_geometry(anat: Anatomy, meshing: bool = False) -> BodyGeometry:
     def mirror_joint(j_left: int, j_right: int) -> None:
         joints[j_right] = joints[j_left] * np.array([-1.0, 1.0, 1.0])
 
-    for jl, jr in ((7, 11), (8, 12), (9, 13), (10, 14), (17, 21), (18, 22), (19, 23), (20, 24),
-                   (33, 34)):
+    for jl, jr in (
+        (7, 11),
+        (8, 12),
+        (9, 13),
+        (10, 14),
+        (17, 21),
+        (18, 22),
+        (19, 23),
+        (20, 24),
+        (33, 34),
+    ):
         mirror_joint(jl, jr)
     for p in legs_front:
         prims.append(p)
@@ -499,6 +517,13 @@ def build_geometry(anat: Anatomy, meshing: bool = False) -> BodyGeometry:
     }
     bone_ends = bone_segments(joints, landmarks)
     return BodyGeometry(anat, joints, prims, group_k, landmarks, bone_ends)
+
+
+def _local_point(prim: Primitive, t: float, fs: float, fn: float) -> np.ndarray:
+    """Point at axial fraction ``t`` of a capsule, offset by fractions of its half-axes."""
+    a = prim.a0 + (prim.a1 - prim.a0) * t
+    b = prim.b0 + (prim.b1 - prim.b0) * t
+    return prim.p0 + t * prim.length * prim.u + fs * a * prim.s + fn * b * prim.n
 
 
 def _paw_centre(foot: np.ndarray, paw_r: float, y_foot: float) -> np.ndarray:

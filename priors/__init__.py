@@ -1,0 +1,90 @@
+"""DeMR priors: class-selective shape priors, pose priors and joint limits — and their builders.
+
+Modules:
+- :mod:`priors.shape` — :class:`ClassShapePrior` (per-class Gaussian/mixture over betas; hard,
+  by-name and soft class selection; Mahalanobis and NLL energies; marginal truncation);
+- :mod:`priors.pose` — :class:`PosePrior` (Gaussian or max-mixture over axis-angle);
+- :mod:`priors.joint_limits` — squared-hinge joint-limit penalties (SMAL and SMPL tables);
+- :mod:`priors.io` — the ``.npz`` prior format, official SMAL loaders, shipped defaults;
+- :mod:`priors.estimate` — Ledoit–Wolf shrinkage, eigenvalue floor, trimming, EM (numpy);
+- :mod:`priors.build` / :mod:`priors.register` — builders from tables, meshes and fit results;
+- :mod:`priors.report` — plots (OpenCV).
+
+Imports :mod:`bodymodels` only.
+"""
+
+from priors.build import (
+    BuildReport,
+    ShapeSamples,
+    fit_pose_prior,
+    fit_shape_prior,
+    read_shape_table,
+    samples_from_fit_results,
+    samples_from_meshes,
+)
+from priors.config import FitResultsConfig, RegistrationConfig, ShapeFitConfig, TableConfig
+from priors.estimate import InsufficientSamplesError, ledoit_wolf
+from priors.io import (
+    PriorFileError,
+    PriorRecord,
+    default_shape_prior,
+    load_pose_prior,
+    load_prior_record,
+    load_shape_prior,
+    load_smal_pose_prior,
+    load_smal_pose_prior_for_model,
+    load_smal_shape_prior,
+    save_prior,
+    smplify_gmm_record,
+)
+from priors.joint_limits import (
+    JointLimitPrior,
+    joint_limits_for_model,
+    smal_joint_limits,
+    smpl_joint_limits,
+)
+from priors.pose import GaussianPosePrior, MixturePosePrior, PosePrior
+from priors.shape import (
+    ClassShapePrior,
+    PriorModelMismatchError,
+    canonical_class_name,
+    model_fingerprint,
+)
+
+__all__ = [
+    "BuildReport",
+    "ClassShapePrior",
+    "FitResultsConfig",
+    "GaussianPosePrior",
+    "InsufficientSamplesError",
+    "JointLimitPrior",
+    "MixturePosePrior",
+    "PosePrior",
+    "PriorFileError",
+    "PriorModelMismatchError",
+    "PriorRecord",
+    "RegistrationConfig",
+    "ShapeFitConfig",
+    "ShapeSamples",
+    "TableConfig",
+    "canonical_class_name",
+    "default_shape_prior",
+    "fit_pose_prior",
+    "fit_shape_prior",
+    "joint_limits_for_model",
+    "ledoit_wolf",
+    "model_fingerprint",
+    "load_pose_prior",
+    "load_prior_record",
+    "load_shape_prior",
+    "load_smal_pose_prior",
+    "load_smal_pose_prior_for_model",
+    "load_smal_shape_prior",
+    "read_shape_table",
+    "samples_from_fit_results",
+    "samples_from_meshes",
+    "save_prior",
+    "smal_joint_limits",
+    "smpl_joint_limits",
+    "smplify_gmm_record",
+]

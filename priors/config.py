@@ -1,0 +1,177 @@
+"""Typed configs of the prior builders, and an argparse bridge that takes its defaults and help
+texts from them (each field's docstring — the string literal under it — is its ``--help``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import dataclasses
+import inspect
+import textwrap
+import types
+import typing
+from dataclasses import dataclass
+from functools import cache
+
+__all__ = [
+    "ShapeFitConfig",
+    "TableConfig",
+    "FitResultsConfig",
+    "RegistrationConfig",
+    "field_docs",
+    "add_dataclass_args",
+    "dataclass_from_args",
+]
+
+
+@dataclass
+class ShapeFitConfig:
+    """How per-class shape Gaussians (or mixtures) are estimated from samples."""
+
+    shrinkage: str = "ledoit_wolf"
+    """Covariance estimator: 'ledoit_wolf' (shrink towards an isotropic matrix by the
+    Ledoit-Wolf optimal intensity), 'fixed' (intensity --fixed-shrinkage) or 'none' (sample
+    covariance; needs more samples than shape components)."""
+
+    fixed_shrinkage: float = 0.1
+    """Shrinkage intensity in [0,1] when --shrinkage fixed."""
+
+    eig_floor: float = 1e-3
+    """Smallest allowed covariance eigenvalue (beta units squared), so classes with few samples
+    stay well-conditioned; betas are ~N(0,1) over a model's population."""
+
+    min_samples: int = 2
+    """Refuse classes with fewer samples than this (the estimator may need more: 'none'
+    shrinkage needs S+1)."""
+
+    trim_quantile: float | None = None
+    """Outlier rejection: iteratively drop samples whose squared Mahalanobis distance exceeds
+    this chi-square quantile (e.g. 0.999); unset disables."""
+
+    trim_max_fraction: float = 0.2
+    """Never drop more than this fraction of a class as outliers."""
+
+    n_components: int = 1
+    """Gaussian components per class (>1 fits a mixture by EM; energy = max-mixture NLL)."""
+
+    gmm_max_iter: int = 200
+    """EM iterations at most (mixtures)."""
+
+    n_folds: int = 5
+    """Folds for the held-out log-likelihood report (0 disables it)."""
+
+    seed: int = 0
+    """Seed of fold splits and mixture initialisation."""
+
+
+@dataclass
+class TableConfig:
+    """How a table of shape parameters is read."""
+
+    class_column: str = "class"
+    """CSV column holding each row's class name (or integer label)."""
+
+    beta_prefix: str = "beta"
+    """CSV columns whose names start with this are the shape parameters, in column order."""
+
+
+@dataclass
+class FitResultsConfig:
+    """Which fit results (``scripts/fit.py`` output: ``<id>.json`` + ``<id>.npz``) are used."""
+
+    min_quality: float | None = None
+    """Skip fits whose quality.score is below this; unset keeps every successful fit."""
+
+    recursive: bool = False
+    """Search sub-folders for <id>.json files too."""
+
+
+@dataclass
+class RegistrationConfig:
+    """Least-squares registration of the body model to meshes in its topology."""
+
+    rigid_steps: int = 20
+    """L-BFGS iterations on global rotation and translation (after the Procrustes init)."""
+
+    shape_steps: int = 40
+    """L-BFGS iterations on betas + global rotation + translation."""
+
+    full_steps: int = 50
+    """L-BFGS iterations on betas, all joint rotations and translation."""
+
+    lm_steps: int = 30
+    """Levenberg-Marquardt iterations per mesh after L-BFGS (0: L-BFGS only)."""
+
+    pose_reg: float = 0.0
+    """Weight of an L2 penalty on non-root joint rotations (m^2 per rad^2; it biases the fit,
+    so keep it tiny, e.g. 1e-9, and only for meshes that leave joints unconstrained)."""
+
+    max_rmse: float = 0.005
+    """Registrations with a vertex RMSE above this (metres) are reported and not used."""
+
+    batch_size: int = 32
+    """Meshes registered together in one batched optimisation."""
+
+    float64: bool = True
+    """Register in float64 (more accurate; float32 is faster)."""
+
+
+# ---------------------------------------------------------------------- argparse bridge
+@cache
+def field_docs(cls: type) -> dict[str, str]:
+    """Field name -> its docstring (the string literal right after the field) of a dataclass."""
+    docs: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):
+        if not dataclasses.is_dataclass(klass):
+            continue
+        try:
+            src = textwrap.dedent(inspect.getsource(klass))
+        except (OSError, TypeError):
+            continue
+        body = ast.parse(src).body[0].body  # type: ignore[attr-defined]
+        for node, nxt in zip(body, body[1:], strict=False):
+            if (
+                isinstance(node, ast.AnnAssign)
+                and isinstance(node.target, ast.Name)
+                and isinstance(nxt, ast.Expr)
+                and isinstance(nxt.value, ast.Constant)
+                and isinstance(nxt.value.value, str)
+            ):
+                docs[node.target.id] = " ".join(nxt.value.value.split())
+    return docs
+
+
+def _base_type(tp: typing.Any) -> tuple[type, bool]:
+    """(scalar type, optional?) of an annotation like ``float | None``."""
+    if isinstance(tp, types.UnionType) or typing.get_origin(tp) is typing.Union:
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        return args[0], True
+    return tp, False
+
+
+def add_dataclass_args(parser: argparse.ArgumentParser, cls: type, prefix: str = "") -> None:
+    """Add one ``--option`` per field of dataclass ``cls`` (defaults and help from the class)."""
+    hints = typing.get_type_hints(cls)
+    docs = field_docs(cls)
+    group = parser.add_argument_group(cls.__name__, (cls.__doc__ or "").strip().splitlines()[0])
+    for f in dataclasses.fields(cls):
+        tp, optional = _base_type(hints[f.name])
+        flag = "--" + (prefix + f.name).replace("_", "-")
+        default = f.default
+        help_text = f"{docs.get(f.name, '')} (default: {default})"
+        if tp is bool:
+            group.add_argument(
+                flag, dest=prefix + f.name, action=argparse.BooleanOptionalAction,
+                default=default, help=help_text,
+            )  # fmt: skip
+        else:
+            group.add_argument(
+                flag, dest=prefix + f.name, type=tp, default=default, help=help_text,
+                metavar=tp.__name__.upper() + ("?" if optional else ""),
+            )  # fmt: skip
+
+
+def dataclass_from_args(cls: type, ns: argparse.Namespace, prefix: str = ""):
+    """Instantiate ``cls`` from the parsed options added by :func:`add_dataclass_args`."""
+    return cls(**{f.name: getattr(ns, prefix + f.name) for f in dataclasses.fields(cls)})

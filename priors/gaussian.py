@@ -1,0 +1,179 @@
+"""Batched, differentiable Gaussian / Gaussian-mixture energies over a bank of classes.
+
+A :class:`GaussianBank` holds ``C`` classes, each a mixture of up to ``K`` full-covariance
+Gaussians over ``D`` variables (``K = 1``: one Gaussian per class). It caches, per component,
+the whitening matrix ``W = L^{-1}`` (``L`` the lower Cholesky factor of the covariance, so the
+precision is ``W^T W``) and the log normaliser, so every energy is one matmul:
+
+- squared Mahalanobis distance ``d2_k(x) = |W_k (x - mu_k)|^2``;
+- component negative log-likelihood ``nll_k = d2_k / 2 + log|Sigma_k| / 2 + D log(2 pi) / 2
+  - log w_k``;
+- the *max-mixture* energy of SMPLify (Bogo et al. 2016): ``min_k nll_k`` — an upper bound of
+  the mixture NLL that keeps the weight and log-determinant constants, so the closest component
+  in the likelihood sense (not the Euclidean one) wins.
+
+Shapes: ``B`` batch, ``C`` classes, ``K`` components, ``D`` variables. Covariances are given in
+float64 numpy and factorised there; buffers take the module's dtype (``.to(torch.float64)``
+for gradcheck).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from torch import nn
+
+__all__ = ["GaussianBank", "factorise_covariances"]
+
+
+def factorise_covariances(
+    covs: np.ndarray, what: str = "covariance"
+) -> tuple[np.ndarray, np.ndarray]:
+    """Cholesky-factorise a stack of covariances.
+
+    Args:
+        covs: (...,D,D) symmetric positive-definite matrices.
+        what: name for error messages.
+
+    Returns:
+        (whitening ``L^{-1}`` (...,D,D), log-determinants (...)).
+
+    Raises:
+        ValueError: a matrix is not symmetric positive definite (names which one).
+    """
+    covs = np.asarray(covs, dtype=np.float64)
+    flat = covs.reshape(-1, *covs.shape[-2:])
+    whiten = np.empty_like(flat)
+    logdet = np.empty(len(flat))
+    eye = np.eye(covs.shape[-1])
+    for i, c in enumerate(flat):
+        if not np.all(np.isfinite(c)):
+            raise ValueError(f"{what} #{i} contains NaN or inf")
+        c = 0.5 * (c + c.T)
+        try:
+            chol = np.linalg.cholesky(c)
+        except np.linalg.LinAlgError:
+            w = np.linalg.eigvalsh(c)
+            raise ValueError(
+                f"{what} #{i} is not positive definite (smallest eigenvalue {w[0]:.3g}); "
+                "floor its eigenvalues (priors.estimate.floor_eigenvalues) or use shrinkage"
+            ) from None
+        whiten[i] = np.linalg.solve(chol, eye)
+        logdet[i] = 2 * np.sum(np.log(np.diag(chol)))
+    return whiten.reshape(covs.shape), logdet.reshape(covs.shape[:-2])
+
+
+class GaussianBank(nn.Module):
+    """``C`` classes x ``K`` Gaussian components over ``D`` variables.
+
+    Args:
+        means: (C,K,D) component means.
+        covs: (C,K,D,D) component covariances (symmetric positive definite where active).
+        weights: (C,K) mixture weights; a weight of 0 marks an unused (padding) component.
+            Each class's active weights are renormalised to sum to 1.
+        dtype: dtype of the buffers.
+    """
+
+    def __init__(
+        self,
+        means: np.ndarray,
+        covs: np.ndarray,
+        weights: np.ndarray | None = None,
+        dtype: torch.dtype = torch.float32,
+    ) -> None:
+        super().__init__()
+        means = np.asarray(means, dtype=np.float64)
+        covs = np.asarray(covs, dtype=np.float64)
+        if means.ndim != 3:
+            raise ValueError(f"means must be (C,K,D), got {means.shape}")
+        c, k, d = means.shape
+        if covs.shape != (c, k, d, d):
+            raise ValueError(f"covs must be ({c},{k},{d},{d}), got {covs.shape}")
+        weights = np.ones((c, k)) if weights is None else np.asarray(weights, dtype=np.float64)
+        if weights.shape != (c, k) or np.any(weights < 0) or np.any(weights.sum(1) <= 0):
+            raise ValueError(
+                f"weights must be (C,K)=({c},{k}), >= 0, with a positive sum per class"
+            )
+        if not np.all(np.isfinite(means)):
+            raise ValueError("means contain NaN or inf")
+        weights = weights / weights.sum(1, keepdims=True)
+        active = weights > 0
+        safe_covs = np.where(active[..., None, None], covs, np.eye(d))
+        whiten, logdet = factorise_covariances(safe_covs)
+        log_w = np.where(active, np.log(np.where(active, weights, 1.0)), -np.inf)
+        # component NLL constant: log|Sigma|/2 + D log(2pi)/2 - log w  (inf for padding)
+        const = 0.5 * logdet + 0.5 * d * math.log(2 * math.pi) - log_w
+        self._np_means, self._np_covs, self._np_weights = means, safe_covs, weights
+        self.register_buffer("means", torch.as_tensor(means, dtype=dtype))
+        self.register_buffer("whiten", torch.as_tensor(whiten, dtype=dtype))
+        self.register_buffer("logdet", torch.as_tensor(logdet, dtype=dtype))
+        self.register_buffer("nll_const", torch.as_tensor(const, dtype=dtype))
+        self.register_buffer("active", torch.as_tensor(active))
+
+    # ------------------------------------------------------------------ sizes
+    @property
+    def num_classes(self) -> int:
+        """``C``."""
+        return int(self.means.shape[0])
+
+    @property
+    def num_components(self) -> int:
+        """``K`` (padded)."""
+        return int(self.means.shape[1])
+
+    @property
+    def dim(self) -> int:
+        """``D``."""
+        return int(self.means.shape[2])
+
+    @property
+    def covariances(self) -> torch.Tensor:
+        """(C,K,D,D) covariances (identity for padding components), buffer dtype."""
+        return torch.as_tensor(self._np_covs, dtype=self.means.dtype, device=self.means.device)
+
+    @property
+    def precisions(self) -> torch.Tensor:
+        """(C,K,D,D) precision matrices ``W^T W``."""
+        return self.whiten.transpose(-1, -2) @ self.whiten
+
+    @property
+    def weights(self) -> torch.Tensor:
+        """(C,K) normalised mixture weights."""
+        return torch.as_tensor(self._np_weights, dtype=self.means.dtype, device=self.means.device)
+
+    # ------------------------------------------------------------------ energies
+    def _check_x(self, x: torch.Tensor) -> None:
+        if x.dim() != 2 or x.shape[1] != self.dim:
+            raise ValueError(f"expected (B,{self.dim}) inputs, got {tuple(x.shape)}")
+
+    def component_mahalanobis(self, x: torch.Tensor) -> torch.Tensor:
+        """(B,D) -> (B,C,K) squared Mahalanobis distance to every component of every class."""
+        self._check_x(x)
+        diff = x[:, None, None, :].to(self.means.dtype) - self.means[None]  # (B,C,K,D)
+        z = torch.einsum("ckij,bckj->bcki", self.whiten, diff)
+        return (z * z).sum(-1)
+
+    def component_nll(self, x: torch.Tensor) -> torch.Tensor:
+        """(B,D) -> (B,C,K) per-component NLL including ``-log w_k`` (inf for padding)."""
+        return 0.5 * self.component_mahalanobis(x) + self.nll_const[None]
+
+    def class_nll(self, x: torch.Tensor) -> torch.Tensor:
+        """(B,D) -> (B,C) max-mixture NLL ``min_k nll_k`` per class (exact NLL when K=1)."""
+        return self.component_nll(x).min(-1).values
+
+    def class_mahalanobis(self, x: torch.Tensor) -> torch.Tensor:
+        """(B,D) -> (B,C) squared Mahalanobis distance to the max-mixture component per class.
+
+        With ``K = 1`` this is exactly ``(x - mu_c)^T Sigma_c^{-1} (x - mu_c)``.
+        """
+        d2 = self.component_mahalanobis(x)
+        if self.num_components == 1:
+            return d2[..., 0]
+        best = (0.5 * d2 + self.nll_const[None]).argmin(-1, keepdim=True)
+        return d2.gather(-1, best)[..., 0]
+
+    def class_log_likelihood(self, x: torch.Tensor) -> torch.Tensor:
+        """(B,D) -> (B,C) exact mixture log-likelihood ``log sum_k w_k N(x|mu_k,Sigma_k)``."""
+        return torch.logsumexp(-self.component_nll(x), dim=-1)

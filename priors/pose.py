@@ -1,0 +1,184 @@
+"""Pose priors over axis-angle joint rotations: one Gaussian, or a Gaussian mixture.
+
+The prior covers a subset of joints (``joints``, indices into the model's ``J`` joints, in the
+order their 3 axis-angle components are stacked into the ``D = 3M`` vector). Usually the root
+(joint 0, the global orientation) is left out: it describes the camera/world, not the body.
+
+Energies (``energy=``):
+- ``"nll"`` (default): negative log-likelihood; for mixtures SMPLify's max-mixture energy
+  ``min_k [d2_k/2 + log|Sigma_k|/2 + D log(2 pi)/2 - log w_k]`` (Bogo et al. 2016);
+- ``"mahalanobis"``: squared Mahalanobis distance to the (max-mixture) component — for one
+  Gaussian this is SMALify's pose prior ``|P^T (theta - mu)|^2`` with ``P P^T = Sigma^{-1}``.
+
+Inputs: pose ``(B,J,3)`` axis-angle radians, ``(B,3J)`` flat, or ``(B,J,3,3)`` rotation
+matrices (converted with :func:`bodymodels.rotations.matrix_to_axis_angle`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+from bodymodels.rotations import matrix_to_axis_angle
+from priors.gaussian import GaussianBank
+
+__all__ = ["PosePrior", "GaussianPosePrior", "MixturePosePrior", "pose_to_axis_angle"]
+
+
+def pose_to_axis_angle(pose: torch.Tensor, num_joints: int | None = None) -> torch.Tensor:
+    """(B,J,3) | (B,3J) | (B,J,3,3) -> (B,J,3) axis-angle."""
+    if pose.dim() == 4 and pose.shape[-2:] == (3, 3):
+        return matrix_to_axis_angle(pose)
+    if pose.dim() == 2 and pose.shape[1] % 3 == 0:
+        return pose.reshape(pose.shape[0], -1, 3)
+    if pose.dim() == 3 and pose.shape[2] == 3:
+        return pose
+    raise ValueError(
+        f"pose of shape {tuple(pose.shape)} is not (B,J,3) axis-angle, (B,3J) flat axis-angle or "
+        "(B,J,3,3) rotation matrices"
+    )
+
+
+class PosePrior(GaussianBank):
+    """Gaussian-mixture prior over the axis-angle rotations of ``M`` joints.
+
+    Args:
+        joints: (M,) joint indices the prior covers, in stacking order.
+        means: (K,3M) component means.
+        covs: (K,3M,3M) component covariances.
+        weights: (K,) mixture weights (None: uniform).
+        num_joints: ``J`` of the model the indices refer to (checked against inputs).
+        joint_names: (J,) names of that model's joints (for reports/serialisation).
+        model_kind: ``"smpl"`` or ``"smal"`` (the kinematic tree the prior belongs to).
+        model_name: identity of the body model whose joint frames the prior is expressed in
+            (``""``: any model of that kind).
+        provenance: how the prior was made.
+        dtype: buffer dtype.
+    """
+
+    def __init__(
+        self,
+        joints: Sequence[int],
+        means: np.ndarray,
+        covs: np.ndarray,
+        weights: np.ndarray | None = None,
+        num_joints: int | None = None,
+        joint_names: Sequence[str] = (),
+        model_kind: str = "",
+        model_name: str = "",
+        provenance: str = "",
+        dtype: torch.dtype = torch.float32,
+    ) -> None:
+        means = np.asarray(means, dtype=np.float64)
+        covs = np.asarray(covs, dtype=np.float64)
+        if means.ndim == 1:
+            means, covs = means[None], covs[None]
+        w = None if weights is None else np.asarray(weights, dtype=np.float64)[None]
+        super().__init__(means[None], covs[None], w, dtype=dtype)
+        joints = [int(j) for j in joints]
+        if 3 * len(joints) != self.dim:
+            raise ValueError(
+                f"{len(joints)} joints need a {3 * len(joints)}-D prior, got {self.dim}"
+            )
+        if num_joints is not None and joints and max(joints) >= num_joints:
+            raise ValueError(f"joint index {max(joints)} out of range for {num_joints} joints")
+        self.joints = joints
+        self.num_model_joints = num_joints
+        self.joint_names = list(joint_names)
+        self.model_kind = model_kind
+        self.model_name = model_name
+        self.provenance = provenance
+        self.register_buffer("joint_index", torch.as_tensor(joints, dtype=torch.long))
+
+    def select(self, pose: torch.Tensor) -> torch.Tensor:
+        """(B,J,3) | (B,3J) | (B,J,3,3) pose -> (B,3M) the prior's variables."""
+        aa = pose_to_axis_angle(pose)
+        if self.num_model_joints is not None and aa.shape[1] != self.num_model_joints:
+            raise ValueError(
+                f"pose has {aa.shape[1]} joints, the prior's model has {self.num_model_joints}"
+            )
+        return aa[:, self.joint_index].reshape(aa.shape[0], -1)
+
+    def forward(self, pose: torch.Tensor, energy: str = "nll") -> torch.Tensor:
+        """Pose energy per sample.
+
+        Args:
+            pose: (B,J,3) axis-angle radians, (B,3J), or (B,J,3,3) rotation matrices.
+            energy: ``"nll"`` (max-mixture NLL, nats) or ``"mahalanobis"``.
+
+        Returns:
+            (B,) energy.
+        """
+        x = self.select(pose)
+        if energy == "nll":
+            return self.class_nll(x)[:, 0]
+        if energy == "mahalanobis":
+            return self.class_mahalanobis(x)[:, 0]
+        raise ValueError(f"unknown energy {energy!r}; choose 'nll' or 'mahalanobis'")
+
+    def log_likelihood(self, pose: torch.Tensor) -> torch.Tensor:
+        """(B,) exact mixture log-likelihood (logsumexp over components)."""
+        return self.class_log_likelihood(self.select(pose))[:, 0]
+
+    def rotated(self, rotation: np.ndarray) -> PosePrior:
+        """The same prior expressed in a rotated model frame.
+
+        When a model's coordinates are changed by a fixed rotation ``R`` (e.g. SMAL's native
+        frame to DeMR's body frame), every local joint rotation becomes ``R Q R^T``, whose
+        axis-angle is ``R r``. The prior's means and covariances transform block-wise:
+        ``mu' = (I (x) R) mu``, ``Sigma' = (I (x) R) Sigma (I (x) R)^T``.
+
+        Args:
+            rotation: (3,3) proper rotation from the prior's frame to the new frame.
+        """
+        r = np.asarray(rotation, dtype=np.float64)
+        if (
+            r.shape != (3, 3)
+            or not np.allclose(r @ r.T, np.eye(3), atol=1e-6)
+            or np.linalg.det(r) < 0
+        ):
+            raise ValueError("rotation must be a (3,3) proper rotation matrix")
+        big = np.kron(np.eye(len(self.joints)), r)
+        m = self._np_means[0] @ big.T
+        c = big[None] @ self._np_covs[0] @ big.T[None]
+        return PosePrior(
+            self.joints, m, c, self._np_weights[0], self.num_model_joints, self.joint_names,
+            self.model_kind, self.model_name, self.provenance, dtype=self.means.dtype,
+        )  # fmt: skip
+
+    def marginal(self, joints: Sequence[int]) -> PosePrior:
+        """Marginal prior over a subset of the covered joints (exact for Gaussians/mixtures)."""
+        pos = []
+        for j in joints:
+            if int(j) not in self.joints:
+                raise KeyError(f"joint {j} is not covered by this prior (covers {self.joints})")
+            k = self.joints.index(int(j))
+            pos += [3 * k, 3 * k + 1, 3 * k + 2]
+        m = self._np_means[0][:, pos]
+        c = self._np_covs[0][:, pos][:, :, pos]
+        return PosePrior(
+            list(joints), m, c, self._np_weights[0], self.num_model_joints, self.joint_names,
+            self.model_kind, self.model_name, self.provenance, dtype=self.means.dtype,
+        )  # fmt: skip
+
+    def extra_repr(self) -> str:
+        return (
+            f"joints={len(self.joints)}, dim={self.dim}, components={self.num_components}, "
+            f"kind={self.model_kind!r}"
+        )
+
+
+def GaussianPosePrior(  # noqa: N802  (constructor-style factory)
+    mean: np.ndarray, cov: np.ndarray, joints: Sequence[int], **kwargs
+) -> PosePrior:
+    """One-Gaussian pose prior: ``mean`` (3M,), ``cov`` (3M,3M) over ``joints`` (M,)."""
+    return PosePrior(joints, np.asarray(mean)[None], np.asarray(cov)[None], None, **kwargs)
+
+
+def MixturePosePrior(  # noqa: N802
+    means: np.ndarray, covs: np.ndarray, weights: np.ndarray, joints: Sequence[int], **kwargs
+) -> PosePrior:
+    """Gaussian-mixture pose prior: means (K,3M), covs (K,3M,3M), weights (K,)."""
+    return PosePrior(joints, means, covs, weights, **kwargs)

@@ -1,0 +1,140 @@
+"""End-to-end fitting runs: the fit.py contract, resume after a kill, bad input."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from bodymodels import BodyModel, load_model
+from fitting.config import FitConfig
+from fitting.examples import make_examples
+from fitting.run import RunConfig, resolve_holdout, run_fit
+from tests.conftest import shared_path
+
+FAST_FIT = FitConfig(yaw_hypotheses=4, rigid_iterations=20, select_iterations=10,
+                     pose_iterations=30, silhouette_iterations=10, mimic_iterations=20)
+
+
+def fast_cfg(**kw) -> RunConfig:
+    kw = {"fit": FAST_FIT, "mesh_formats": ("obj",), "batch_size": 4, **kw}
+    return RunConfig(**kw)
+
+
+@pytest.fixture(scope="module")
+def person_examples(tmp_path_factory):
+    d = tmp_path_factory.mktemp("examples")
+    human = BodyModel(load_model("builtin_human"))
+    make_examples(d, {"human": human}, {}, names=("person",))
+    return d / "annotations.json"
+
+
+def test_summary_contract_and_files(person_examples, tmp_path):
+    out = tmp_path / "out"
+    s = run_fit(person_examples, out, cfg=fast_cfg(mimic=False, holdout=("left_wrist", "3")),
+                progress=False)
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary) == {"aggregate", "instances"}
+    (inst,) = summary["instances"]
+    assert {"id", "image", "class", "status", "reason", "metrics", "files"} <= set(inst)
+    assert inst["status"] == "ok" and inst["class"] == "human"
+    for key in ("iou", "pck@0.1", "pck@0.15", "kp_err_px", "holdout_pck@0.15"):
+        assert key in inst["metrics"]
+    assert inst["metrics"]["pck@0.15"] > 0.5 and inst["metrics"]["iou"] > 0.5
+    rec = json.loads((out / "instances" / f"{inst['id']}.json").read_text())
+    assert np.asarray(rec["keypoints_3d"]).shape == (17, 3)
+    assert np.asarray(rec["joints_3d"]).shape == (24, 3)
+    assert rec["camera"]["focal"] > 0
+    for f in inst["files"].values():
+        assert (out / f).is_file(), f
+    assert (out / "index.html").read_text().count("class=\"card ok\"") == 1
+    assert (out / "summary.csv").read_text().startswith("id,image,class,status")
+    assert s.aggregate["ok"] == 1
+
+
+def test_resume_after_kill_loses_and_duplicates_nothing(person_examples, tmp_path, monkeypatch):
+    import fitting.run as run_mod
+
+    data = json.loads(person_examples.read_text())
+    # three copies of the example under different ids
+    recs = []
+    for k in range(3):
+        r = json.loads(json.dumps(data[0]))
+        r["instances"][0]["id"] = f"p{k}"
+        recs.append(r)
+    ann = person_examples.parent / "three.json"
+    ann.write_text(json.dumps(recs))
+    out = tmp_path / "out"
+    calls = {"n": 0}
+    real = run_mod._Job.fit_batch
+
+    def dying(self, batch):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt  # the process is killed during the second batch
+        return real(self, batch)
+
+    monkeypatch.setattr(run_mod._Job, "fit_batch", dying)
+    with pytest.raises(KeyboardInterrupt):
+        run_fit(ann, out, cfg=fast_cfg(mimic=False, batch_size=1), progress=False)
+    done = sorted(p.name for p in (out / "instances").glob("*.json"))
+    assert done == ["p0.json"]
+    assert not list((out / "instances").glob(".*tmp*"))  # no half-written files
+    mtime = (out / "instances" / "p0.json").stat().st_mtime_ns
+    monkeypatch.setattr(run_mod._Job, "fit_batch", real)
+    s = run_fit(ann, out, cfg=fast_cfg(mimic=False, batch_size=1), progress=False)
+    assert [r["id"] for r in s.records] == ["p0", "p1", "p2"]
+    assert (out / "instances" / "p0.json").stat().st_mtime_ns == mtime  # not refitted
+
+
+def test_bad_input_is_recorded_and_the_rest_survives(person_examples, tmp_path):
+    data = json.loads(person_examples.read_text())
+    good = data[0]
+    bad_image = json.loads(json.dumps(good))
+    bad_image["image"] = "missing.png"
+    bad_image["instances"][0]["id"] = "noimage"
+    wrong_count = json.loads(json.dumps(good))
+    wrong_count["instances"][0]["id"] = "wrongcount"
+    wrong_count["instances"][0]["keypoints"] = wrong_count["instances"][0]["keypoints"][:5]
+    bad_mask = json.loads(json.dumps(good))
+    bad_mask["instances"][0]["id"] = "badmask"
+    bad_mask["instances"][0]["mask"] = {"size": [240, 320], "counts": "!!not-rle!!"}
+    outside = json.loads(json.dumps(good))
+    outside["instances"][0]["id"] = "outside"
+    outside["instances"][0]["keypoints"][0] = [-500.0, -500.0, 1.0]
+    unknown = json.loads(json.dumps(good))
+    unknown["instances"][0]["id"] = "unknownlayout"
+    unknown["instances"][0]["layout"] = "nonsense99"
+    ann = person_examples.parent / "bad.json"
+    ann.write_text(json.dumps([good, bad_image, wrong_count, bad_mask, outside, unknown]))
+    s = run_fit(ann, tmp_path / "out", cfg=fast_cfg(mimic=False), progress=False)
+    by_id = {r["id"]: r for r in s.records}
+    assert by_id["person"]["status"] == "ok"
+    assert by_id["outside"]["status"] == "ok"  # the bad keypoint is dropped, not fatal
+    assert by_id["noimage"]["status"] == "failed" and "missing.png" in by_id["noimage"]["reason"]
+    reasons = " | ".join(r["reason"] for r in s.records if r["id"].startswith("unreadable"))
+    assert "bad.json" in reasons
+    for what in ("keypoints", "nonsense99"):
+        assert what in reasons
+    assert "[3].instances[0]" in reasons and "corrupt RLE" in reasons
+
+
+def test_holdout_by_name_and_index():
+    m = resolve_holdout(["left_ear_tip", "13", " chin "], "stanford_extra24")
+    assert np.flatnonzero(m).tolist() == [13, 17, 18]
+    with pytest.raises(KeyError):
+        resolve_holdout(["nope"], "coco17")
+    with pytest.raises(ValueError):
+        resolve_holdout(["99"], "coco17")
+
+
+def test_coco_people_sample(tmp_path):
+    ann = shared_path("data", "mmpose_samples", "coco", "test_coco.json")
+    s = run_fit(ann, tmp_path / "coco", cfg=fast_cfg(mimic=False, overlays=False),
+                progress=False)
+    ok = [r for r in s.records if r["status"] == "ok"]
+    assert len(ok) >= 10
+    assert np.nanmean([r["metrics"]["pck@0.15"] for r in ok]) > 0.8
+    failed = [r for r in s.records if r["status"] != "ok"]
+    assert all("usable keypoints" in r["reason"] for r in failed)
