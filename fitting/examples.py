@@ -44,6 +44,7 @@ def _background(h: int, w: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def make_examples(out_dir: str | Path, models: dict[str, BodyModel], shape_priors: dict,
+                  joint_limits: dict | None = None,
                   seed: int = 0, image_size: tuple[int, int] = (240, 320),
                   names: tuple[str, ...] | None = None) -> Path:
     """Render the examples into ``out_dir`` and write ``out_dir/annotations.json``.
@@ -52,6 +53,7 @@ def make_examples(out_dir: str | Path, models: dict[str, BodyModel], shape_prior
         out_dir: destination folder.
         models: ``{"human": ..., "quadruped": ...}`` body models.
         shape_priors: per class a ``ClassShapePrior`` (quadruped families) or None.
+        joint_limits: per class a joint-limit prior; sampled poses stay inside its ranges.
         seed: random seed.
         image_size: (H, W).
         names: subset of :data:`EXAMPLES` names to make (default all).
@@ -79,8 +81,9 @@ def make_examples(out_dir: str | Path, models: dict[str, BodyModel], shape_prior
         if cls == "quadruped":  # side-on views read best for animals
             yaw = torch.tensor([math.radians(rng.choice([70, 110, 250, 290]) + rng.normal(0, 10))])
         syn = make_synthetic(model, layout, 1, seed=seed * 100 + k, image_size=(h, w),
-                             pose_scale=0.2, noise_px=0.0, fill=0.65, masks=True, betas=betas,
-                             max_pitch_deg=10.0, yaw=yaw)
+                             pose_scale=0.2 if cls == "human" else 0.1, noise_px=0.0, fill=0.65,
+                             masks=True, betas=betas, max_pitch_deg=10.0, yaw=yaw,
+                             limits=(joint_limits or {}).get(cls))
         v = syn.vertices[0]
         principal = torch.tensor([[w / 2, h / 2]], dtype=torch.float64)
         vpx, depth = project_perspective(v[None], syn.obs.focal, principal)
