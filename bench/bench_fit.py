@@ -21,11 +21,14 @@ import numpy as np
 import torch
 
 from bodymodels import BodyModel, load_model
+from bodymodels.rotations import axis_angle_to_matrix
 from fitting import BodyFitter, FitConfig
 from fitting.defaults import default_priors
 from fitting.metrics import pa_mpjpe, pa_mpvpe
 from fitting.synthetic import make_synthetic
-from bodymodels.rotations import axis_angle_to_matrix
+
+# SMPL joints of the LSP-14 protocol: hips, knees, ankles, shoulders, elbows, wrists, neck, head
+LSP_LIKE = [1, 2, 4, 5, 7, 8, 16, 17, 18, 19, 20, 21, 12, 15]
 
 
 def forward_axis(pose_root: torch.Tensor) -> torch.Tensor:
@@ -36,12 +39,17 @@ def recovery(spec: str, layout: str, cases: int, batch: int, cfg: FitConfig, lin
     model = BodyModel(load_model(spec), torch.float32)
     shape_prior, limits = default_priors(model)
     fitter = BodyFitter(model, cfg, shape_prior, limits)
-    ious, pa, flips, kp_err, t_total = [], [], [], [], 0.0
-    for start in range(0, cases, batch):
+    ious, pa, pa14, flips, kp_err, t_total = [], [], [], [], [], 0.0
+    rng = np.random.default_rng(0)
+    for k, start in enumerate(range(0, cases, batch)):
         n = min(batch, cases - start)
-        cls = 1 if model.body_class == "quadruped" else None  # dogs for the quadruped
+        cls, betas = None, None
+        if shape_prior is not None:  # cycle through the families, shapes from their priors
+            cls = k % shape_prior.num_classes
+            mean, cov = shape_prior.class_gaussian(cls)
+            betas = torch.as_tensor(rng.multivariate_normal(mean, cov, n))
         syn = make_synthetic(model, layout, n, seed=1000 + start, noise_px=2.0, masks=True,
-                             class_index=cls)
+                             class_index=cls, betas=betas, limits=limits)
         t0 = time.perf_counter()
         out = fitter.fit(syn.obs)
         t_total += time.perf_counter() - t0
@@ -55,6 +63,7 @@ def recovery(spec: str, layout: str, cases: int, batch: int, cfg: FitConfig, lin
             pa += (pa_mpvpe(fit.vertices.double(), syn.vertices) / length).tolist()
         else:
             pa += (pa_mpjpe(fit.joints[:, :22].double(), syn.joints[:, :22]) * 1000).tolist()
+            pa14 += (pa_mpjpe(fit.joints[:, LSP_LIKE].double(), syn.joints[:, LSP_LIKE]) * 1000).tolist()
         cos = (forward_axis(out.params.pose[:, 0].double()) * forward_axis(syn.truth.pose[:, 0])).sum(-1)
         flips += (cos < 0).tolist()
     unit = "of body length" if model.body_class == "quadruped" else "mm"
@@ -67,6 +76,9 @@ def recovery(spec: str, layout: str, cases: int, batch: int, cfg: FitConfig, lin
         f"{np.nanmean(kp_err):.2f} px; {t_total / cases:.3f} s/instance (batch {batch}, "
         f"keypoints+silhouette)"
     )
+    if pa14:
+        lines.append(f"  PA-MPJPE on the 14 limb/neck/head joints (LSP-style): mean "
+                     f"{np.mean(pa14):.1f} median {np.median(pa14):.1f} mm")
 
 
 def speed(spec: str, layout: str, cfg: FitConfig, lines: list[str]):
@@ -78,7 +90,7 @@ def speed(spec: str, layout: str, cfg: FitConfig, lines: list[str]):
     for label, c, b, masks in (("keypoints, 1 image", kp_only, 1, False),
                                ("keypoints+silhouette, 1 image", cfg, 1, True),
                                ("keypoints, batch 64", kp_only, 64, False)):
-        syn = make_synthetic(model, layout, b, seed=7, masks=masks)
+        syn = make_synthetic(model, layout, b, seed=7, masks=masks, limits=limits)
         fitter = BodyFitter(model, c, shape_prior, limits)
         fitter.fit(syn.obs)  # warm-up
         t0 = time.perf_counter()
@@ -86,7 +98,7 @@ def speed(spec: str, layout: str, cfg: FitConfig, lines: list[str]):
         dt = time.perf_counter() - t0
         lines.append(f"{spec} speed, {label}: {dt:.3f} s total, {b / dt:.1f} images/s")
     # where the time goes (keypoints+silhouette, one image)
-    syn = make_synthetic(model, layout, 1, seed=8, masks=True)
+    syn = make_synthetic(model, layout, 1, seed=8, masks=True, limits=limits)
     fitter = BodyFitter(model, cfg, shape_prior, limits)
     with torch.profiler.profile() as prof:
         fitter.fit(syn.obs)

@@ -69,6 +69,11 @@ class FitOutput:
     keypoints_3d: torch.Tensor
     joints_3d: torch.Tensor
 
+    def cpu(self) -> FitOutput:
+        """The same result with every tensor on the CPU."""
+        return FitOutput(self.params.to("cpu"), self.quality, self.keypoints_2d.cpu(),
+                         self.keypoints_3d.cpu(), self.joints_3d.cpu())
+
 
 class _State:
     """Free variables of ``N`` problems, packed into one (N,P) tensor.
@@ -124,7 +129,7 @@ class _State:
 
     def column_mask(self, names: tuple[str, ...]) -> torch.Tensor:
         """(P,) bool: the columns of the named variables."""
-        m = torch.zeros(self.x.shape[1], dtype=torch.bool)
+        m = torch.zeros(self.x.shape[1], dtype=torch.bool, device=self.x.device)
         for n in names:
             m[self.slices[n]] = True
         return m
@@ -239,7 +244,8 @@ class BodyFitter:
         st.x = st.x.detach().clone().requires_grad_(True)
         lrs = lr * st.column_mask(names).to(st.x.dtype)
         opt = BatchedAdam([st.x], [lrs], state=[st.adam])
-        tracker = ConvergenceTracker(n, self.config.convergence_window, self.config.convergence_tol)
+        tracker = ConvergenceTracker(n, self.config.convergence_window, self.config.convergence_tol,
+                                     device=st.x.device)
         active = tg["active"].clone()
         for it in range(iters):
             if not active.any():
@@ -288,8 +294,17 @@ class BodyFitter:
             keep_translation: start from ``init.transl`` instead of the closed-form placement.
 
         Returns:
-            :class:`FitOutput` with a quality record per instance (failures included).
+            :class:`FitOutput` with a quality record per instance (failures included), on the
+            CPU. The work runs on the model's device.
         """
+        dev = self.model.v_template.device
+        with torch.device(dev):
+            out = self._fit(obs.to(dev), None if init is None else init.to(dev),
+                            keep_translation)
+        return out.cpu()
+
+    def _fit(self, obs: Observations, init: BodyParams | None,
+             keep_translation: bool) -> FitOutput:
         cfg, dt = self.config, self.dtype
         b = obs.batch_size
         if obs.layout not in self.model.layouts:
@@ -410,13 +425,13 @@ class BodyFitter:
                 transl=st.transl(), focal=st.focal,
             )
             e, terms = self._energy(st, tg, ones, priors=True)
-            ious = torch.full((nb,), float("nan"), dtype=torch.float64)
+            ious = torch.full((nb,), float("nan"), dtype=torch.float64, device="cpu")
             if grid is not None:
                 sidx = torch.nonzero(has_mask).flatten()
                 out = self.model(st.betas[sidx], st.rotations()[sidx], st.transl()[sidx])
                 vpx, depth = project_perspective(out.vertices, fitted.focal[sidx],
                                                  tg["principal"][sidx])
-                ious[sidx] = hard_iou(vpx, depth, self.model.faces, grid)
+                ious[sidx.cpu()] = hard_iou(vpx, depth, self.model.faces, grid).cpu()
         for k, i in enumerate(vidx.tolist()):
             params0.betas[i] = fitted.betas[k]
             params0.pose[i] = fitted.pose[k]
@@ -449,9 +464,9 @@ class BodyFitter:
             kp3d = out.keypoints(obs.layout)
             px, _ = project_perspective(kp3d, params.focal, principal)
         ev = obs.eval_confidence.to(self.dtype) * self.model.keypoint_defined(obs.layout)
-        ev = torch.where(torch.isfinite(obs.keypoints).all(-1), ev, torch.zeros_like(ev))
-        err = (px - torch.nan_to_num(obs.keypoints.to(self.dtype))).norm(dim=-1)
-        scale = obs.bbox[:, 2:].max(-1).values.to(self.dtype)
+        ev = torch.where(torch.isfinite(obs.keypoints).all(-1), ev, torch.zeros_like(ev)).cpu()
+        err = (px - torch.nan_to_num(obs.keypoints.to(self.dtype))).norm(dim=-1).cpu()
+        scale = obs.bbox[:, 2:].max(-1).values.to(self.dtype).cpu()
         for i, q in enumerate(quality):
             if q.status != "ok":
                 continue

@@ -45,6 +45,12 @@ class Observations:
         """``B``."""
         return int(self.keypoints.shape[0])
 
+    def to(self, device: torch.device | str) -> Observations:
+        """A copy with every tensor on ``device`` (masks stay numpy)."""
+        moved = {f: (getattr(self, f).to(device) if torch.is_tensor(getattr(self, f)) else
+                     getattr(self, f)) for f in self.__dataclass_fields__}
+        return Observations(**moved)
+
     def __post_init__(self) -> None:
         b = self.keypoints.shape[0]
         if not self.masks:
@@ -75,6 +81,11 @@ class BodyParams:
     def index(self, idx: torch.Tensor | slice) -> BodyParams:
         """The parameters of a subset of samples."""
         return BodyParams(self.betas[idx], self.pose[idx], self.transl[idx], self.focal[idx])
+
+    def to(self, device: torch.device | str) -> BodyParams:
+        """A copy on ``device``."""
+        return BodyParams(self.betas.to(device), self.pose.to(device), self.transl.to(device),
+                          self.focal.to(device))
 
 
 @dataclass

@@ -65,6 +65,8 @@ class RunConfig:
                 "objective and only evaluated"})
     batch_size: int = field(default=16, metadata={"help": "instances fitted together"})
     threads: int = field(default=0, metadata={"help": "torch CPU threads (0: torch's default)"})
+    device: str = field(default="cpu", metadata={
+        "help": "torch device for fitting: cpu, cuda, cuda:1, mps, ..."})
     overwrite: bool = field(default=False, metadata={"help": "refit finished instances"})
     mesh_formats: tuple[str, ...] = field(default=("obj", "glb"), metadata={
         "help": "mesh files per instance (obj, ply, glb)"})
@@ -116,6 +118,11 @@ class _Job:
         if cfg.threads > 0:
             torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.fit.seed)
+        try:
+            self.device = torch.device(cfg.device)
+            torch.empty(1, device=self.device)
+        except (RuntimeError, AssertionError) as exc:
+            raise ValueError(f"device {cfg.device!r} is not usable here: {exc}") from None
         self.models: dict[str, BodyModel] = {}
         self.priors: dict[str, tuple] = {}
         if cfg.mimic:
@@ -123,9 +130,10 @@ class _Job:
         for cls, spec in (("human", cfg.human_model), ("quadruped", cfg.quadruped_model)):
             if cls not in classes:
                 continue
-            model = BodyModel(load_model(spec), torch.float32)
+            model = BodyModel(load_model(spec), torch.float32).to(self.device)
             self.models[cls] = model
-            self.priors[cls] = default_priors(model)
+            self.priors[cls] = tuple(None if p is None else p.to(self.device)
+                                     for p in default_priors(model))
             log.info("%s model: %s (%d vertices)", cls, model.name, model.num_vertices)
         self.fitter = DeMRFitter(self.models, cfg.fit,
                                  {c: p[0] for c, p in self.priors.items()},
@@ -203,16 +211,17 @@ class _Job:
         d = self.out / INSTANCE_DIR
         p = res.primary.params
         with torch.no_grad():
-            body = model(p.betas[k : k + 1].float(), p.pose[k : k + 1].float(),
-                         p.transl[k : k + 1].float())
-        verts = body.vertices[0].double()
+            body = model(p.betas[k : k + 1].float().to(self.device),
+                         p.pose[k : k + 1].float().to(self.device),
+                         p.transl[k : k + 1].float().to(self.device))
+        verts = body.vertices[0].double().cpu()
         h, w = (int(v) for v in obs.image_size[k])
         principal = torch.tensor([[w / 2, h / 2]], dtype=torch.float64)
         vpx, depth = project_perspective(verts[None], p.focal[k : k + 1].double(), principal)
         files: dict[str, str] = {}
         for fmt in self.cfg.mesh_formats:
             files[f"mesh_{fmt}"] = save_mesh(d / f"{inst.id}.{fmt}", verts.numpy(),
-                                             model.faces.numpy()).name
+                                             model.faces.cpu().numpy()).name
         metrics = self._metrics(inst, k, obs, res, vpx, depth, mask, model)
         mimic = None
         arrays = {"betas": p.betas[k].numpy(), "pose": p.pose[k].numpy(),
@@ -223,11 +232,13 @@ class _Job:
             other = "quadruped" if inst.body_class == "human" else "human"
             mm = self.models[other]
             with torch.no_grad():
-                mb = mm(mp.betas[k : k + 1].float(), mp.pose[k : k + 1].float(),
-                        mp.transl[k : k + 1].float())
+                mb = mm(mp.betas[k : k + 1].float().to(self.device),
+                        mp.pose[k : k + 1].float().to(self.device),
+                        mp.transl[k : k + 1].float().to(self.device))
             for fmt in self.cfg.mesh_formats:
                 files[f"mimic_mesh_{fmt}"] = save_mesh(
-                    d / f"{inst.id}_mimic.{fmt}", mb.vertices[0].numpy(), mm.faces.numpy(),
+                    d / f"{inst.id}_mimic.{fmt}", mb.vertices[0].cpu().numpy(),
+                    mm.faces.cpu().numpy(),
                     color=(120, 160, 255)).name
             mimic = {"model": mm.name, "layout": res.mimic_layout,
                      "params": {"betas": mp.betas[k], "pose": mp.pose[k], "transl": mp.transl[k]},
@@ -239,7 +250,7 @@ class _Job:
         if image is not None:
             hold = resolve_holdout(self.cfg.holdout, inst.layout)
             pic = draw_overlay(image, vpx[0].numpy(), depth[0].numpy(), verts.numpy(),
-                               model.faces.numpy(), inst.layout, inst.keypoints,
+                               model.faces.cpu().numpy(), inst.layout, inst.keypoints,
                                inst.confidence, res.primary.keypoints_2d[k].numpy(), hold, mask)
             ok, png = cv2.imencode(".png", cv2.cvtColor(pic, cv2.COLOR_RGB2BGR))
             if ok:
@@ -270,7 +281,7 @@ class _Job:
         held = ev & ~fitted
         if mask is not None and mask.any():
             norm = torch.tensor([math.sqrt(float(mask.sum()))], dtype=torch.float64)
-            cov = coverage_mask(vpx, model.faces, mask.shape)[0].numpy()
+            cov = coverage_mask(vpx, model.faces.cpu(), mask.shape)[0].numpy()
             iou = float((cov & mask).sum() / max(1, (cov | mask).sum()))
         else:
             norm = obs.bbox[k : k + 1, 2:].max(-1).values

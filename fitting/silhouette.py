@@ -76,9 +76,11 @@ def make_crop_grid(
         affine[:, 2] += 0.5 * (s - 1)
         targets[i] = cv2.warpAffine(src, affine, (resolution, resolution), flags=cv2.INTER_LINEAR,
                                     borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    dev = bbox.device
     return CropGrid(
-        torch.as_tensor(origin, dtype=dtype), torch.as_tensor(scale, dtype=dtype), resolution,
-        torch.as_tensor(targets, dtype=dtype),
+        torch.as_tensor(origin, dtype=dtype, device=dev),
+        torch.as_tensor(scale, dtype=dtype, device=dev), resolution,
+        torch.as_tensor(targets, dtype=dtype, device=dev),
     )
 
 

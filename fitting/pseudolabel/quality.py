@@ -1,0 +1,69 @@
+"""Accept/reject decision of one pseudo-label from its quality record.
+
+A label is accepted when its fit succeeded and every threshold of
+:class:`~fitting.pseudolabel.config.QualityThresholds` holds; the reason of a rejection lists
+every failed test (``"; "``-separated), e.g. ``"kp_err_norm 0.081 > 0.05; iou 0.41 < 0.6"``.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+from fitting.pseudolabel.config import QualityThresholds
+
+__all__ = ["QUALITY_FIELDS", "decide", "shape_energy_limit"]
+
+#: Per-label quality fields (floats; NaN where unknown) stored in shards and the manifest.
+QUALITY_FIELDS = ("kp_err_px", "kp_err_norm", "iou", "shape_energy", "pose_energy",
+                  "limit_energy", "loss", "disagreement", "visible_keypoints", "iterations",
+                  "hypothesis", "converged", "has_mask")
+
+
+@lru_cache(maxsize=64)
+def shape_energy_limit(num_betas: int, quantile: float = 0.999) -> float:
+    """Chi-square ``quantile`` with ``num_betas`` degrees of freedom (default energy limit)."""
+    from scipy.stats import chi2
+
+    return float(chi2.ppf(quantile, max(1, int(num_betas))))
+
+
+def _finite(v) -> bool:
+    return v is not None and isinstance(v, int | float) and math.isfinite(v)
+
+
+def decide(status: str, fit_reason: str, quality: dict, num_betas: int,
+           th: QualityThresholds) -> tuple[bool, str]:
+    """(accepted, reason) of one label.
+
+    Args:
+        status: ``"ok"`` or ``"failed"`` (the fitter's status).
+        fit_reason: the fitter's reason for a failure.
+        quality: the label's quality fields (:data:`QUALITY_FIELDS`).
+        num_betas: ``S`` of the label's model (for the default shape-energy limit).
+        th: thresholds.
+    """
+    if status != "ok":
+        return False, f"fit failed: {fit_reason}" if fit_reason else "fit failed"
+    why = []
+    nvis = quality.get("visible_keypoints")
+    if _finite(nvis) and nvis < th.min_visible_keypoints:
+        why.append(f"visible keypoints {int(nvis)} < {th.min_visible_keypoints}")
+    err = quality.get("kp_err_norm")
+    if not _finite(err):
+        why.append("keypoint error unknown")
+    elif err > th.max_kp_err_norm:
+        why.append(f"kp_err_norm {err:.3g} > {th.max_kp_err_norm:g}")
+    if quality.get("has_mask"):
+        iou = quality.get("iou")
+        if not _finite(iou) or iou < th.min_iou:
+            why.append(f"iou {iou if _finite(iou) else float('nan'):.3g} < {th.min_iou:g}")
+    limit = th.max_shape_energy if th.max_shape_energy is not None \
+        else shape_energy_limit(num_betas)
+    e = quality.get("shape_energy")
+    if _finite(e) and e > limit:
+        why.append(f"shape_energy {e:.3g} > {limit:.3g}")
+    d = quality.get("disagreement")
+    if th.max_disagreement is not None and _finite(d) and d > th.max_disagreement:
+        why.append(f"disagreement {d:.3g} > {th.max_disagreement:g}")
+    return (not why), "; ".join(why)
