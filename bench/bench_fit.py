@@ -48,13 +48,24 @@ def recovery(spec: str, layout: str, cases: int, batch: int, cfg: FitConfig, lin
             cls = k % shape_prior.num_classes
             mean, cov = shape_prior.class_gaussian(cls)
             betas = torch.as_tensor(rng.multivariate_normal(mean, cov, n))
-        syn = make_synthetic(model, layout, n, seed=1000 + start, noise_px=2.0, masks=True,
-                             class_index=cls, betas=betas, limits=limits)
+        syn = make_synthetic(
+            model,
+            layout,
+            n,
+            seed=1000 + start,
+            noise_px=2.0,
+            masks=True,
+            class_index=cls,
+            betas=betas,
+            limits=limits,
+        )
         t0 = time.perf_counter()
         out = fitter.fit(syn.obs)
         t_total += time.perf_counter() - t0
         with torch.no_grad():
-            fit = model(out.params.betas.float(), out.params.pose.float(), out.params.transl.float())
+            fit = model(
+                out.params.betas.float(), out.params.pose.float(), out.params.transl.float()
+            )
             rest = model(syn.truth.betas.float())
         ious += [q.iou for q in out.quality]
         kp_err += [q.kp_err_px for q in out.quality]
@@ -63,8 +74,12 @@ def recovery(spec: str, layout: str, cases: int, batch: int, cfg: FitConfig, lin
             pa += (pa_mpvpe(fit.vertices.double(), syn.vertices) / length).tolist()
         else:
             pa += (pa_mpjpe(fit.joints[:, :22].double(), syn.joints[:, :22]) * 1000).tolist()
-            pa14 += (pa_mpjpe(fit.joints[:, LSP_LIKE].double(), syn.joints[:, LSP_LIKE]) * 1000).tolist()
-        cos = (forward_axis(out.params.pose[:, 0].double()) * forward_axis(syn.truth.pose[:, 0])).sum(-1)
+            pa14 += (
+                pa_mpjpe(fit.joints[:, LSP_LIKE].double(), syn.joints[:, LSP_LIKE]) * 1000
+            ).tolist()
+        cos = (
+            forward_axis(out.params.pose[:, 0].double()) * forward_axis(syn.truth.pose[:, 0])
+        ).sum(-1)
         flips += (cos < 0).tolist()
     unit = "of body length" if model.body_class == "quadruped" else "mm"
     metric = "PA-MPVPE" if model.body_class == "quadruped" else "PA-MPJPE"
@@ -77,8 +92,10 @@ def recovery(spec: str, layout: str, cases: int, batch: int, cfg: FitConfig, lin
         f"keypoints+silhouette)"
     )
     if pa14:
-        lines.append(f"  PA-MPJPE on the 14 limb/neck/head joints (LSP-style): mean "
-                     f"{np.mean(pa14):.1f} median {np.median(pa14):.1f} mm")
+        lines.append(
+            f"  PA-MPJPE on the 14 limb/neck/head joints (LSP-style): mean "
+            f"{np.mean(pa14):.1f} median {np.median(pa14):.1f} mm"
+        )
 
 
 def speed(spec: str, layout: str, cfg: FitConfig, lines: list[str]):
@@ -87,9 +104,11 @@ def speed(spec: str, layout: str, cfg: FitConfig, lines: list[str]):
     model = BodyModel(load_model(spec), torch.float32)
     shape_prior, limits = default_priors(model)
     kp_only = dataclasses.replace(cfg, silhouette_iterations=0)
-    for label, c, b, masks in (("keypoints, 1 image", kp_only, 1, False),
-                               ("keypoints+silhouette, 1 image", cfg, 1, True),
-                               ("keypoints, batch 64", kp_only, 64, False)):
+    for label, c, b, masks in (
+        ("keypoints, 1 image", kp_only, 1, False),
+        ("keypoints+silhouette, 1 image", cfg, 1, True),
+        ("keypoints, batch 64", kp_only, 64, False),
+    ):
         syn = make_synthetic(model, layout, b, seed=7, masks=masks, limits=limits)
         fitter = BodyFitter(model, c, shape_prior, limits)
         fitter.fit(syn.obs)  # warm-up
@@ -114,8 +133,10 @@ def main() -> None:
     args = ap.parse_args()
     cfg = FitConfig()
     stamp = datetime.now(UTC).isoformat(timespec="seconds")
-    lines = [f"# {stamp} {platform.machine()} threads={torch.get_num_threads()} "
-             f"torch={torch.__version__} config=defaults"]
+    lines = [
+        f"# {stamp} {platform.machine()} threads={torch.get_num_threads()} "
+        f"torch={torch.__version__} config=defaults"
+    ]
     cases = 20 if args.quick else args.cases
     recovery("builtin_quadruped", "stanford_extra24", cases, args.batch, cfg, lines)
     recovery("builtin_human", "coco17", cases, args.batch, cfg, lines)

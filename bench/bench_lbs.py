@@ -24,10 +24,9 @@ def time_fn(fn, repeats: int = 20) -> float:
 
 
 def main() -> None:
-    lines = [
-        f"# {datetime.now(UTC).isoformat(timespec='seconds')} {platform.processor() or platform.machine()} "
-        f"threads={torch.get_num_threads()} torch={torch.__version__}"
-    ]
+    stamp = datetime.now(UTC).isoformat(timespec="seconds")
+    cpu = platform.processor() or platform.machine()
+    lines = [f"# {stamp} {cpu} threads={torch.get_num_threads()} torch={torch.__version__}"]
     for spec in ("builtin_human", "builtin_quadruped", "smpl", "smal"):
         try:
             model = BodyModel(load_model(spec))

@@ -72,8 +72,9 @@ def add_config_arguments(parser: argparse.ArgumentParser, cls: type, prefix: str
         dest = (prefix + f.name).replace(".", "__")
         text = help_of(f) + " (default: %(default)s)"
         if tp is bool:
-            group.add_argument(opt, dest=dest, default=default, help=text,
-                               action=argparse.BooleanOptionalAction)
+            group.add_argument(
+                opt, dest=dest, default=default, help=text, action=argparse.BooleanOptionalAction
+            )
         else:
             group.add_argument(opt, dest=dest, default=default, type=_parser_for(tp), help=text)
 

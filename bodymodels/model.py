@@ -162,7 +162,9 @@ class BodyModel(nn.Module):
         s = betas.shape[-1]
         if s > self.num_betas:
             raise ValueError(f"betas have {s} components but the model has {self.num_betas}")
-        rest_joints = self.j_template + torch.einsum("bs,jcs->bjc", betas, self.j_shapedirs[..., :s])
+        rest_joints = self.j_template + torch.einsum(
+            "bs,jcs->bjc", betas, self.j_shapedirs[..., :s]
+        )
         sel = (lambda t: t) if vertex_ids is None else (lambda t: t[vertex_ids])
         verts, joints = lbs(
             betas, rotmats, sel(self.v_template), sel(self.shapedirs), None, sel(self.weights),

@@ -4,5 +4,12 @@ from fitting.config import FitConfig, LossWeights
 from fitting.fitter import BodyFitter, FitOutput
 from fitting.problem import BodyParams, FitQuality, Observations
 
-__all__ = ["BodyFitter", "BodyParams", "FitConfig", "FitOutput", "FitQuality", "LossWeights",
-           "Observations"]
+__all__ = [
+    "BodyFitter",
+    "BodyParams",
+    "FitConfig",
+    "FitOutput",
+    "FitQuality",
+    "LossWeights",
+    "Observations",
+]

@@ -30,8 +30,12 @@ EXAMPLES = (
     ("cow", "quadruped", "cow", "animal_pose20"),
 )
 
-_COLOURS = {"human": (0.85, 0.65, 0.55), "dog": (0.55, 0.4, 0.25), "horse": (0.45, 0.3, 0.2),
-            "cow": (0.9, 0.9, 0.85)}
+_COLOURS = {
+    "human": (0.85, 0.65, 0.55),
+    "dog": (0.55, 0.4, 0.25),
+    "horse": (0.45, 0.3, 0.2),
+    "cow": (0.9, 0.9, 0.85),
+}
 
 
 def _background(h: int, w: int, rng: np.random.Generator) -> np.ndarray:
@@ -43,10 +47,15 @@ def _background(h: int, w: int, rng: np.random.Generator) -> np.ndarray:
     return (np.clip(img, 0, 1) * 255).astype(np.uint8)
 
 
-def make_examples(out_dir: str | Path, models: dict[str, BodyModel], shape_priors: dict,
-                  joint_limits: dict | None = None,
-                  seed: int = 0, image_size: tuple[int, int] = (240, 320),
-                  names: tuple[str, ...] | None = None) -> Path:
+def make_examples(
+    out_dir: str | Path,
+    models: dict[str, BodyModel],
+    shape_priors: dict,
+    joint_limits: dict | None = None,
+    seed: int = 0,
+    image_size: tuple[int, int] = (240, 320),
+    names: tuple[str, ...] | None = None,
+) -> Path:
     """Render the examples into ``out_dir`` and write ``out_dir/annotations.json``.
 
     Args:
@@ -74,22 +83,41 @@ def make_examples(out_dir: str | Path, models: dict[str, BodyModel], shape_prior
         if prior is not None and family is not None:
             c = prior.class_index(family)
             mean, cov = (np.asarray(a) for a in prior.class_gaussian(c))
-            betas = torch.as_tensor(rng.multivariate_normal(mean, cov * 0.5), dtype=torch.float64)[None]
+            betas = torch.as_tensor(rng.multivariate_normal(mean, cov * 0.5), dtype=torch.float64)[
+                None
+            ]
         elif cls == "human":
             betas = torch.as_tensor(rng.normal(0, 0.7, model.num_betas), dtype=torch.float64)[None]
         yaw = None
         if cls == "quadruped":  # side-on views read best for animals
             yaw = torch.tensor([math.radians(rng.choice([70, 110, 250, 290]) + rng.normal(0, 10))])
-        syn = make_synthetic(model, layout, 1, seed=seed * 100 + k, image_size=(h, w),
-                             pose_scale=0.2 if cls == "human" else 0.1, noise_px=0.0, fill=0.65,
-                             masks=True, betas=betas, max_pitch_deg=10.0, yaw=yaw,
-                             limits=(joint_limits or {}).get(cls))
+        syn = make_synthetic(
+            model,
+            layout,
+            1,
+            seed=seed * 100 + k,
+            image_size=(h, w),
+            pose_scale=0.2 if cls == "human" else 0.1,
+            noise_px=0.0,
+            fill=0.65,
+            masks=True,
+            betas=betas,
+            max_pitch_deg=10.0,
+            yaw=yaw,
+            limits=(joint_limits or {}).get(cls),
+        )
         v = syn.vertices[0]
         principal = torch.tensor([[w / 2, h / 2]], dtype=torch.float64)
         vpx, depth = project_perspective(v[None], syn.obs.focal, principal)
-        img = shade_overlay(_background(h, w, rng), vpx[0].numpy(), depth[0].numpy(),
-                            model.faces.numpy(), v.numpy(), color=_COLOURS[family or cls],
-                            alpha=1.0)
+        img = shade_overlay(
+            _background(h, w, rng),
+            vpx[0].numpy(),
+            depth[0].numpy(),
+            model.faces.numpy(),
+            v.numpy(),
+            color=_COLOURS[family or cls],
+            alpha=1.0,
+        )
         fname = f"{name}.png"
         ok, png = cv2.imencode(".png", cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2BGR))
         atomic_write_bytes(out / fname, png.tobytes())
@@ -98,16 +126,27 @@ def make_examples(out_dir: str | Path, models: dict[str, BodyModel], shape_prior
         kp = syn.obs.keypoints[0].numpy()
         conf = syn.obs.confidence[0].numpy()
         inside = (kp[:, 0] >= 0) & (kp[:, 0] < w) & (kp[:, 1] >= 0) & (kp[:, 1] < h) & (conf > 0)
-        records.append({
-            "image": fname, "width": w, "height": h, "coordinates": "image_frame",
-            "instances": [{
-                "id": name, "layout": layout, "class": family or "person",
-                "keypoints": [[float(x), float(y), float(c)] for (x, y), c in
-                              zip(kp, inside.astype(float), strict=True)],
-                "bbox": [float(x) for x in syn.obs.bbox[0]],
-                "mask": {"size": [h, w], "counts": rle["counts"].decode("ascii")},
-            }],
-        })
+        records.append(
+            {
+                "image": fname,
+                "width": w,
+                "height": h,
+                "coordinates": "image_frame",
+                "instances": [
+                    {
+                        "id": name,
+                        "layout": layout,
+                        "class": family or "person",
+                        "keypoints": [
+                            [float(x), float(y), float(c)]
+                            for (x, y), c in zip(kp, inside.astype(float), strict=True)
+                        ],
+                        "bbox": [float(x) for x in syn.obs.bbox[0]],
+                        "mask": {"size": [h, w], "counts": rle["counts"].decode("ascii")},
+                    }
+                ],
+            }
+        )
     ann = out / "annotations.json"
     atomic_write_text(ann, json.dumps(records, indent=1) + "\n")
     return ann

@@ -71,8 +71,13 @@ class FitOutput:
 
     def cpu(self) -> FitOutput:
         """The same result with every tensor on the CPU."""
-        return FitOutput(self.params.to("cpu"), self.quality, self.keypoints_2d.cpu(),
-                         self.keypoints_3d.cpu(), self.joints_3d.cpu())
+        return FitOutput(
+            self.params.to("cpu"),
+            self.quality,
+            self.keypoints_2d.cpu(),
+            self.keypoints_3d.cpu(),
+            self.joints_3d.cpu(),
+        )
 
 
 class _State:
@@ -83,8 +88,13 @@ class _State:
     ``exp(root_aa) @ root_hyp`` with ``root_hyp`` the fixed starting orientation.
     """
 
-    def __init__(self, root_hyp: torch.Tensor, x: torch.Tensor, sizes: dict[str, int],
-                 adam: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None) -> None:
+    def __init__(
+        self,
+        root_hyp: torch.Tensor,
+        x: torch.Tensor,
+        sizes: dict[str, int],
+        adam: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
+    ) -> None:
         self.root_hyp = root_hyp
         self.x = x
         self.sizes = sizes
@@ -98,8 +108,14 @@ class _State:
 
     @classmethod
     def pack(cls, root_hyp, root_aa, body_aa, betas, txy, log_tz, log_f) -> _State:
-        parts = {"root_aa": root_aa, "body_aa": body_aa.flatten(1), "betas": betas,
-                 "txy": txy, "log_tz": log_tz.reshape(-1, 1), "log_f": log_f.reshape(-1, 1)}
+        parts = {
+            "root_aa": root_aa,
+            "body_aa": body_aa.flatten(1),
+            "betas": betas,
+            "txy": txy,
+            "log_tz": log_tz.reshape(-1, 1),
+            "log_f": log_f.reshape(-1, 1),
+        }
         sizes = {k: v.shape[1] for k, v in parts.items()}
         return cls(root_hyp, torch.cat(list(parts.values()), dim=1), sizes)
 
@@ -135,8 +151,12 @@ class _State:
         return m
 
     def index(self, idx) -> _State:
-        return _State(self.root_hyp[idx].clone(), self.x[idx].detach().clone(), self.sizes,
-                      tuple(a[idx].clone() for a in self.adam))
+        return _State(
+            self.root_hyp[idx].clone(),
+            self.x[idx].detach().clone(),
+            self.sizes,
+            tuple(a[idx].clone() for a in self.adam),
+        )
 
     def assign(self, idx, other: _State) -> None:
         x, h = self.x.detach().clone(), self.root_hyp.clone()
@@ -171,8 +191,9 @@ class BodyFitter:
         joint_limits: a ``priors.JointLimitPrior`` for this model's joints, or None.
     """
 
-    def __init__(self, model: BodyModel, config: FitConfig | None = None, shape_prior=None,
-                 joint_limits=None) -> None:
+    def __init__(
+        self, model: BodyModel, config: FitConfig | None = None, shape_prior=None, joint_limits=None
+    ) -> None:
         self.model = model
         self.config = config or FitConfig()
         self.shape_prior = shape_prior
@@ -180,8 +201,9 @@ class BodyFitter:
         self.dtype = model.v_template.dtype
 
     # ------------------------------------------------------------------ priors
-    def _shape_energy(self, betas: torch.Tensor, cls: torch.Tensor | None,
-                      probs: torch.Tensor | None) -> torch.Tensor:
+    def _shape_energy(
+        self, betas: torch.Tensor, cls: torch.Tensor | None, probs: torch.Tensor | None
+    ) -> torch.Tensor:
         if self.shape_prior is None:
             return (betas * betas).sum(-1)
         if probs is not None:
@@ -210,8 +232,15 @@ class BodyFitter:
         return self.joint_limits(torch.cat([root, body_aa], dim=1))
 
     # ------------------------------------------------------------------ energy
-    def _energy(self, st: _State, tg: dict, kp_weight: torch.Tensor, *, priors: bool,
-                grid: CropGrid | None = None) -> tuple[torch.Tensor, dict]:
+    def _energy(
+        self,
+        st: _State,
+        tg: dict,
+        kp_weight: torch.Tensor,
+        *,
+        priors: bool,
+        grid: CropGrid | None = None,
+    ) -> tuple[torch.Tensor, dict]:
         cfg, w = self.config, self.config.weights
         rot, transl = st.rotations(), st.transl()
         focal = st.focal
@@ -221,31 +250,48 @@ class BodyFitter:
             out = self.model(st.betas, rot, transl)
             kp3d = out.keypoints(tg["layout"])
         px, _ = project_perspective(kp3d, focal, tg["principal"])
-        terms = {"keypoints": keypoint_term(px, tg["keypoints"], tg["confidence"] * kp_weight,
-                                            tg["scale"], cfg.gmof_sigma)}
+        terms = {
+            "keypoints": keypoint_term(
+                px, tg["keypoints"], tg["confidence"] * kp_weight, tg["scale"], cfg.gmof_sigma
+            )
+        }
         total = w.keypoints * terms["keypoints"]
         if priors:
             terms["shape"] = self._shape_energy(st.betas, tg["class_index"], tg["class_probs"])
             terms["pose"] = pose_l2(st.body_aa)
             terms["limits"] = self._limit_energy(st.body_aa)
-            total = (total + w.shape_prior * terms["shape"] + w.pose_prior * terms["pose"]
-                     + w.joint_limits * terms["limits"])
+            total = (
+                total
+                + w.shape_prior * terms["shape"]
+                + w.pose_prior * terms["pose"]
+                + w.joint_limits * terms["limits"]
+            )
         if grid is not None:
             vpx, depth = project_perspective(out.vertices, focal, tg["principal"])
-            terms["silhouette"] = silhouette_term(vpx, depth, self.model.faces, grid,
-                                                  cfg.silhouette_sigma)
+            terms["silhouette"] = silhouette_term(
+                vpx, depth, self.model.faces, grid, cfg.silhouette_sigma
+            )
             total = total + w.silhouette * terms["silhouette"]
         return total, terms
 
-    def _optimise(self, st: _State, tg: dict, names: tuple[str, ...], lr: float, iters: int,
-                  kp_weight: torch.Tensor, priors: bool, grid: CropGrid | None = None
-                  ) -> ConvergenceTracker:
+    def _optimise(
+        self,
+        st: _State,
+        tg: dict,
+        names: tuple[str, ...],
+        lr: float,
+        iters: int,
+        kp_weight: torch.Tensor,
+        priors: bool,
+        grid: CropGrid | None = None,
+    ) -> ConvergenceTracker:
         n = st.x.shape[0]
         st.x = st.x.detach().clone().requires_grad_(True)
         lrs = lr * st.column_mask(names).to(st.x.dtype)
         opt = BatchedAdam([st.x], [lrs], state=[st.adam])
-        tracker = ConvergenceTracker(n, self.config.convergence_window, self.config.convergence_tol,
-                                     device=st.x.device)
+        tracker = ConvergenceTracker(
+            n, self.config.convergence_window, self.config.convergence_tol, device=st.x.device
+        )
         active = tg["active"].clone()
         for it in range(iters):
             if not active.any():
@@ -283,8 +329,9 @@ class BodyFitter:
             st.set("log_tz", (z - c3[:, 2]).clamp_min(_MIN_DEPTH).log())
 
     # ------------------------------------------------------------------ main
-    def fit(self, obs: Observations, init: BodyParams | None = None,
-            keep_translation: bool = False) -> FitOutput:
+    def fit(
+        self, obs: Observations, init: BodyParams | None = None, keep_translation: bool = False
+    ) -> FitOutput:
         """Fit every instance of ``obs``.
 
         Args:
@@ -299,17 +346,17 @@ class BodyFitter:
         """
         dev = self.model.v_template.device
         with torch.device(dev):
-            out = self._fit(obs.to(dev), None if init is None else init.to(dev),
-                            keep_translation)
+            out = self._fit(obs.to(dev), None if init is None else init.to(dev), keep_translation)
         return out.cpu()
 
-    def _fit(self, obs: Observations, init: BodyParams | None,
-             keep_translation: bool) -> FitOutput:
+    def _fit(self, obs: Observations, init: BodyParams | None, keep_translation: bool) -> FitOutput:
         cfg, dt = self.config, self.dtype
         b = obs.batch_size
         if obs.layout not in self.model.layouts:
-            raise KeyError(f"model {self.model.name!r} cannot regress layout {obs.layout!r}; "
-                           f"it has {self.model.layouts}")
+            raise KeyError(
+                f"model {self.model.name!r} cannot regress layout {obs.layout!r}; "
+                f"it has {self.model.layouts}"
+            )
         kp = obs.keypoints.to(dt)
         conf = obs.confidence.to(dt).clone()
         finite = torch.isfinite(kp).all(-1)
@@ -326,8 +373,10 @@ class BodyFitter:
         for i in range(b):
             reason = ""
             if nvis[i] < cfg.min_keypoints:
-                reason = (f"only {int(nvis[i])} usable keypoints (need {cfg.min_keypoints}); "
-                          "NaN, unlabelled and held-out keypoints do not count")
+                reason = (
+                    f"only {int(nvis[i])} usable keypoints (need {cfg.min_keypoints}); "
+                    "NaN, unlabelled and held-out keypoints do not count"
+                )
             elif not (torch.isfinite(scale[i]) and scale[i] > 0):
                 reason = f"degenerate bounding box {obs.bbox[i].tolist()}"
             if reason:
@@ -349,18 +398,28 @@ class BodyFitter:
         nh = hyps.shape[1]
         rep = vidx.repeat_interleave(nh)  # instance index of each problem
         cls = obs.class_index[rep] if obs.class_index is not None else None
-        betas0 = (init.betas[rep].to(dt) if init is not None
-                  else self._initial_betas(cls, len(rep)))
-        body0 = (init.pose[rep, 1:].to(dt) if init is not None
-                 else torch.zeros(len(rep), self.model.num_joints - 1, 3, dtype=dt))
+        betas0 = init.betas[rep].to(dt) if init is not None else self._initial_betas(cls, len(rep))
+        body0 = (
+            init.pose[rep, 1:].to(dt)
+            if init is not None
+            else torch.zeros(len(rep), self.model.num_joints - 1, 3, dtype=dt)
+        )
         st = _State.pack(
-            hyps.reshape(-1, 3, 3), torch.zeros(len(rep), 3, dtype=dt), body0, betas0,
-            torch.zeros(len(rep), 2, dtype=dt), torch.zeros(len(rep), 1, dtype=dt),
+            hyps.reshape(-1, 3, 3),
+            torch.zeros(len(rep), 3, dtype=dt),
+            body0,
+            betas0,
+            torch.zeros(len(rep), 2, dtype=dt),
+            torch.zeros(len(rep), 1, dtype=dt),
             focal[rep].log(),
         )
         tg = {
-            "layout": obs.layout, "keypoints": kp[rep], "confidence": conf[rep],
-            "principal": principal[rep], "scale": scale[rep], "class_index": cls,
+            "layout": obs.layout,
+            "keypoints": kp[rep],
+            "confidence": conf[rep],
+            "principal": principal[rep],
+            "scale": scale[rep],
+            "class_index": cls,
             "class_probs": obs.class_probs[rep].to(dt) if obs.class_probs is not None else None,
             "active": torch.ones(len(rep), dtype=torch.bool),
         }
@@ -374,11 +433,25 @@ class BodyFitter:
             self._closed_form_placement(st, tg, kpw)
         iters = torch.zeros(len(rep), dtype=torch.long)
         conv = torch.ones(len(rep), dtype=torch.bool)
-        tr = self._optimise(st, tg, ("root_aa", "txy", "log_tz"), cfg.lr_rigid,
-                            cfg.rigid_iterations, kpw, priors=False)
+        tr = self._optimise(
+            st,
+            tg,
+            ("root_aa", "txy", "log_tz"),
+            cfg.lr_rigid,
+            cfg.rigid_iterations,
+            kpw,
+            priors=False,
+        )
         iters += tr.iterations
-        tr = self._optimise(st, tg, ("root_aa", "body_aa", "betas", "txy", "log_tz"),
-                            cfg.lr_pose, cfg.select_iterations, ones, priors=True)
+        tr = self._optimise(
+            st,
+            tg,
+            ("root_aa", "body_aa", "betas", "txy", "log_tz"),
+            cfg.lr_pose,
+            cfg.select_iterations,
+            ones,
+            priors=True,
+        )
         iters += tr.iterations
 
         # --- choose one hypothesis per instance ------------------------------------------
@@ -388,31 +461,55 @@ class BodyFitter:
         pick = torch.arange(nb) * nh + best
         st = st.index(pick)
         iters = iters[pick]
-        tg = {k: (v[pick] if torch.is_tensor(v) and v.dim() > 0 and v.shape[0] == len(rep) else v)
-              for k, v in tg.items()}
-        tr = self._optimise(st, tg, ("root_aa", "body_aa", "betas", "txy", "log_tz"),
-                            cfg.lr_pose, cfg.pose_iterations, ones, priors=True)
+        tg = {
+            k: (v[pick] if torch.is_tensor(v) and v.dim() > 0 and v.shape[0] == len(rep) else v)
+            for k, v in tg.items()
+        }
+        tr = self._optimise(
+            st,
+            tg,
+            ("root_aa", "body_aa", "betas", "txy", "log_tz"),
+            cfg.lr_pose,
+            cfg.pose_iterations,
+            ones,
+            priors=True,
+        )
         iters += tr.iterations
         conv = tr.converged | (tr.iterations < cfg.pose_iterations)
 
         # --- silhouette ------------------------------------------------------------------
-        has_mask = torch.tensor([obs.masks[int(i)] is not None and bool(np.any(obs.masks[int(i)]))
-                                 for i in vidx], dtype=torch.bool)
+        has_mask = torch.tensor(
+            [obs.masks[int(i)] is not None and bool(np.any(obs.masks[int(i)])) for i in vidx],
+            dtype=torch.bool,
+        )
         grid = None
         if has_mask.any() and cfg.silhouette_iterations > 0:
             sidx = torch.nonzero(has_mask).flatten()
-            grid = make_crop_grid(obs.bbox[vidx[sidx]].to(dt),
-                                  [obs.masks[int(vidx[i])] for i in sidx],
-                                  cfg.silhouette_resolution, dt)
+            grid = make_crop_grid(
+                obs.bbox[vidx[sidx]].to(dt),
+                [obs.masks[int(vidx[i])] for i in sidx],
+                cfg.silhouette_resolution,
+                dt,
+            )
             sub = st.index(sidx)
             sub.reset_moments()
-            stg = {k: (v[sidx] if torch.is_tensor(v) and v.dim() > 0 and v.shape[0] == nb else v)
-                   for k, v in tg.items()}
+            stg = {
+                k: (v[sidx] if torch.is_tensor(v) and v.dim() > 0 and v.shape[0] == nb else v)
+                for k, v in tg.items()
+            }
             names_sil = ("root_aa", "body_aa", "betas", "txy", "log_tz")
             if cfg.optimise_focal:
                 names_sil = names_sil + ("log_f",)
-            tr = self._optimise(sub, stg, names_sil, cfg.lr_silhouette, cfg.silhouette_iterations,
-                                ones, priors=True, grid=grid)
+            tr = self._optimise(
+                sub,
+                stg,
+                names_sil,
+                cfg.lr_silhouette,
+                cfg.silhouette_iterations,
+                ones,
+                priors=True,
+                grid=grid,
+            )
             st.assign(sidx, sub)
             iters[sidx] += tr.iterations
             conv[sidx] &= tr.converged | (tr.iterations < cfg.silhouette_iterations)
@@ -420,17 +517,19 @@ class BodyFitter:
         # --- results ---------------------------------------------------------------------
         with torch.no_grad():
             fitted = BodyParams(
-                betas=st.betas, pose=torch.cat([matrix_to_axis_angle(st.rotations()[:, :1]),
-                                                st.body_aa], dim=1),
-                transl=st.transl(), focal=st.focal,
+                betas=st.betas,
+                pose=torch.cat([matrix_to_axis_angle(st.rotations()[:, :1]), st.body_aa], dim=1),
+                transl=st.transl(),
+                focal=st.focal,
             )
             e, terms = self._energy(st, tg, ones, priors=True)
             ious = torch.full((nb,), float("nan"), dtype=torch.float64, device="cpu")
             if grid is not None:
                 sidx = torch.nonzero(has_mask).flatten()
                 out = self.model(st.betas[sidx], st.rotations()[sidx], st.transl()[sidx])
-                vpx, depth = project_perspective(out.vertices, fitted.focal[sidx],
-                                                 tg["principal"][sidx])
+                vpx, depth = project_perspective(
+                    out.vertices, fitted.focal[sidx], tg["principal"][sidx]
+                )
                 ious[sidx.cpu()] = hard_iou(vpx, depth, self.model.faces, grid).cpu()
         for k, i in enumerate(vidx.tolist()):
             params0.betas[i] = fitted.betas[k]
@@ -438,27 +537,43 @@ class BodyFitter:
             params0.transl[i] = fitted.transl[k]
             params0.focal[i] = fitted.focal[k]
             quality[i] = FitQuality(
-                status="ok", iou=float(ious[k]), shape_energy=float(terms["shape"][k]),
-                pose_energy=float(terms["pose"][k]), limit_energy=float(terms["limits"][k]),
-                loss=float(e[k]), converged=bool(conv[k]), hypothesis=int(best[k]),
+                status="ok",
+                iou=float(ious[k]),
+                shape_energy=float(terms["shape"][k]),
+                pose_energy=float(terms["pose"][k]),
+                limit_energy=float(terms["limits"][k]),
+                loss=float(e[k]),
+                converged=bool(conv[k]),
+                hypothesis=int(best[k]),
                 iterations=int(iters[k]),
             )
         return self._output(obs, params0, quality, principal)
 
-    def _start_params(self, obs: Observations, init: BodyParams | None,
-                      focal: torch.Tensor) -> BodyParams:
+    def _start_params(
+        self, obs: Observations, init: BodyParams | None, focal: torch.Tensor
+    ) -> BodyParams:
         b, dt = obs.batch_size, self.dtype
         if init is not None:
-            return BodyParams(init.betas.clone().to(dt), init.pose.clone().to(dt),
-                              init.transl.clone().to(dt), focal.clone())
+            return BodyParams(
+                init.betas.clone().to(dt),
+                init.pose.clone().to(dt),
+                init.transl.clone().to(dt),
+                focal.clone(),
+            )
         return BodyParams(
             torch.zeros(b, self.model.num_betas, dtype=dt),
             torch.zeros(b, self.model.num_joints, 3, dtype=dt),
-            torch.zeros(b, 3, dtype=dt), focal.clone(),
+            torch.zeros(b, 3, dtype=dt),
+            focal.clone(),
         )
 
-    def _output(self, obs: Observations, params: BodyParams, quality: list[FitQuality],
-                principal: torch.Tensor) -> FitOutput:
+    def _output(
+        self,
+        obs: Observations,
+        params: BodyParams,
+        quality: list[FitQuality],
+        principal: torch.Tensor,
+    ) -> FitOutput:
         with torch.no_grad():
             out = self.model(params.betas, params.pose, params.transl)
             kp3d = out.keypoints(obs.layout)

@@ -44,8 +44,9 @@ class BatchedAdam:
         self.b1, self.b2 = betas
         self.eps = eps
         if state is None:
-            state = [(torch.zeros_like(p), torch.zeros_like(p), torch.zeros_like(p))
-                     for p in params]
+            state = [
+                (torch.zeros_like(p), torch.zeros_like(p), torch.zeros_like(p)) for p in params
+            ]
         self.state = [tuple(t.clone() for t in s) for s in state]
 
     @torch.no_grad()
@@ -81,8 +82,13 @@ class ConvergenceTracker:
         rel_tol: relative improvement below which a sample counts as converged.
     """
 
-    def __init__(self, batch: int, window: int = 10, rel_tol: float = 1e-4,
-                 device: torch.device | str = "cpu") -> None:
+    def __init__(
+        self,
+        batch: int,
+        window: int = 10,
+        rel_tol: float = 1e-4,
+        device: torch.device | str = "cpu",
+    ) -> None:
         self.window = window
         self.rel_tol = rel_tol
         self.acc = torch.zeros(batch, dtype=torch.float64, device=device)

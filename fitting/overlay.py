@@ -10,10 +10,10 @@ from fitting.render import shade_overlay
 
 __all__ = ["draw_overlay"]
 
-_GT = (40, 220, 40)      # observed keypoints (RGB)
-_FIT = (230, 40, 40)     # fitted keypoints
-_HOLD = (40, 120, 255)   # held-out observed keypoints
-_MASK = (255, 230, 0)    # silhouette contour
+_GT = (40, 220, 40)  # observed keypoints (RGB)
+_FIT = (230, 40, 40)  # fitted keypoints
+_HOLD = (40, 120, 255)  # held-out observed keypoints
+_MASK = (255, 230, 0)  # silhouette contour
 
 
 def draw_overlay(
@@ -66,7 +66,8 @@ def draw_overlay(
         if conf_obs[k] <= 0 or not np.all(np.isfinite(kp_obs[k])):
             continue
         cv2.line(out, pt(kp_obs[k]), pt(kp_fit[k]), (255, 255, 255), 1, cv2.LINE_AA, shift)
-        cv2.circle(out, pt(kp_obs[k]), r * (1 << shift), _HOLD if hold[k] else _GT, -1,
-                   cv2.LINE_AA, shift)
+        cv2.circle(
+            out, pt(kp_obs[k]), r * (1 << shift), _HOLD if hold[k] else _GT, -1, cv2.LINE_AA, shift
+        )
         cv2.circle(out, pt(kp_fit[k]), r * (1 << shift), _FIT, 1, cv2.LINE_AA, shift)
     return out

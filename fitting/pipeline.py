@@ -58,9 +58,16 @@ def mimic_observations(obs: Observations, mimic_layout: str, setting: int) -> Ob
         kp[:, tgt] = obs.keypoints[:, src]
         conf[:, tgt] = obs.confidence[:, src]
         ev[:, tgt] = obs.eval_confidence[:, src]
-    return dataclasses.replace(obs, layout=mimic_layout, keypoints=kp, confidence=conf,
-                               eval_confidence=ev, masks=[None] * b, class_index=None,
-                               class_probs=None)
+    return dataclasses.replace(
+        obs,
+        layout=mimic_layout,
+        keypoints=kp,
+        confidence=conf,
+        eval_confidence=ev,
+        masks=[None] * b,
+        class_index=None,
+        class_probs=None,
+    )
 
 
 class DeMRFitter:
@@ -73,30 +80,48 @@ class DeMRFitter:
         joint_limits: per class a joint-limit prior or None.
     """
 
-    def __init__(self, models: dict[str, BodyModel], config: FitConfig | None = None,
-                 shape_priors: dict | None = None, joint_limits: dict | None = None) -> None:
+    def __init__(
+        self,
+        models: dict[str, BodyModel],
+        config: FitConfig | None = None,
+        shape_priors: dict | None = None,
+        joint_limits: dict | None = None,
+    ) -> None:
         self.config = config or FitConfig()
         self.models = models
         shape_priors = shape_priors or {}
         joint_limits = joint_limits or {}
-        self.fitters = {c: BodyFitter(m, self.config, shape_priors.get(c), joint_limits.get(c))
-                        for c, m in models.items()}
-        mimic_cfg = dataclasses.replace(self.config, silhouette_iterations=0, select_iterations=0,
-                                        pose_iterations=self.config.mimic_iterations,
-                                        min_keypoints=3)
-        self.mimic_fitters = {c: BodyFitter(m, mimic_cfg, shape_priors.get(c), joint_limits.get(c))
-                              for c, m in models.items()}
+        self.fitters = {
+            c: BodyFitter(m, self.config, shape_priors.get(c), joint_limits.get(c))
+            for c, m in models.items()
+        }
+        mimic_cfg = dataclasses.replace(
+            self.config,
+            silhouette_iterations=0,
+            select_iterations=0,
+            pose_iterations=self.config.mimic_iterations,
+            min_keypoints=3,
+        )
+        self.mimic_fitters = {
+            c: BodyFitter(m, mimic_cfg, shape_priors.get(c), joint_limits.get(c))
+            for c, m in models.items()
+        }
 
-    def fit(self, obs: Observations, body_class: str, init: BodyParams | None = None,
-            mimic: bool = True) -> PipelineOutput:
+    def fit(
+        self, obs: Observations, body_class: str, init: BodyParams | None = None, mimic: bool = True
+    ) -> PipelineOutput:
         """Fit ``obs`` (all of class ``body_class``) and, if possible, the mimic body."""
         if body_class not in self.fitters:
             raise KeyError(f"no body model for class {body_class!r}; have {sorted(self.fitters)}")
         primary = self.fitters[body_class].fit(obs, init)
         other = "quadruped" if body_class == "human" else "human"
         cfg = self.config
-        if not mimic or other not in self.models or cfg.subkeypoint_setting == 0 \
-                or cfg.mimic_iterations == 0:
+        if (
+            not mimic
+            or other not in self.models
+            or cfg.subkeypoint_setting == 0
+            or cfg.mimic_iterations == 0
+        ):
             return PipelineOutput(primary, None, None)
         layout = MIMIC_LAYOUT[other]
         mobs = mimic_observations(obs, layout, cfg.subkeypoint_setting)
@@ -107,7 +132,11 @@ class DeMRFitter:
         turn = axis_angle_to_matrix(torch.tensor([_TO_MIMIC[other], 0.0, 0.0], dtype=torch.float64))
         pose = torch.zeros(b, model.num_joints, 3, dtype=torch.float64)
         pose[:, 0] = matrix_to_axis_angle(root @ turn)
-        init_m = BodyParams(torch.zeros(b, model.num_betas, dtype=torch.float64), pose,
-                            primary.params.transl.double().clone(), mobs.focal.double())
+        init_m = BodyParams(
+            torch.zeros(b, model.num_betas, dtype=torch.float64),
+            pose,
+            primary.params.transl.double().clone(),
+            mobs.focal.double(),
+        )
         out = self.mimic_fitters[other].fit(mobs, init_m)
         return PipelineOutput(primary, out, layout)

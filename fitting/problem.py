@@ -47,8 +47,14 @@ class Observations:
 
     def to(self, device: torch.device | str) -> Observations:
         """A copy with every tensor on ``device`` (masks stay numpy)."""
-        moved = {f: (getattr(self, f).to(device) if torch.is_tensor(getattr(self, f)) else
-                     getattr(self, f)) for f in self.__dataclass_fields__}
+        moved = {
+            f: (
+                getattr(self, f).to(device)
+                if torch.is_tensor(getattr(self, f))
+                else getattr(self, f)
+            )
+            for f in self.__dataclass_fields__
+        }
         return Observations(**moved)
 
     def __post_init__(self) -> None:
@@ -84,8 +90,12 @@ class BodyParams:
 
     def to(self, device: torch.device | str) -> BodyParams:
         """A copy on ``device``."""
-        return BodyParams(self.betas.to(device), self.pose.to(device), self.transl.to(device),
-                          self.focal.to(device))
+        return BodyParams(
+            self.betas.to(device),
+            self.pose.to(device),
+            self.transl.to(device),
+            self.focal.to(device),
+        )
 
 
 @dataclass

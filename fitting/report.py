@@ -32,8 +32,13 @@ def aggregate_metrics(records: list[dict]) -> dict:
 
     agg.update(means(ok))
     classes = sorted({r.get("class") or "unknown" for r in ok})
-    agg["per_class"] = {c: {"ok": sum(1 for r in ok if r.get("class") == c),
-                            **means([r for r in ok if r.get("class") == c])} for c in classes}
+    agg["per_class"] = {
+        c: {
+            "ok": sum(1 for r in ok if r.get("class") == c),
+            **means([r for r in ok if r.get("class") == c]),
+        }
+        for c in classes
+    }
     return agg
 
 
@@ -52,8 +57,16 @@ def write_reports(out: Path, records: list[dict]) -> dict:
     w.writerow(["id", "image", "class", "status", "reason", *_COLUMNS])
     for r in records:
         m = r.get("metrics", {})
-        w.writerow([r["id"], r.get("image", ""), r.get("class") or "", r["status"],
-                    r.get("reason", ""), *(_fmt(m.get(c)) for c in _COLUMNS)])
+        w.writerow(
+            [
+                r["id"],
+                r.get("image", ""),
+                r.get("class") or "",
+                r["status"],
+                r.get("reason", ""),
+                *(_fmt(m.get(c)) for c in _COLUMNS),
+            ]
+        )
     atomic_write_text(out / "summary.csv", buf.getvalue())
     atomic_write_text(out / "index.html", _html(records, agg))
     return agg
@@ -62,10 +75,18 @@ def write_reports(out: Path, records: list[dict]) -> dict:
 def records_brief(records: list[dict]) -> list[dict]:
     """The per-instance part of ``summary.json`` (id, image, class, status, reason, metrics,
     files relative to the output folder)."""
-    return [{"id": r["id"], "image": r.get("image", ""), "class": r.get("class"),
-             "status": r["status"], "reason": r.get("reason", ""), "metrics": r.get("metrics", {}),
-             "files": {k: f"instances/{v}" for k, v in r.get("files", {}).items()}}
-            for r in records]
+    return [
+        {
+            "id": r["id"],
+            "image": r.get("image", ""),
+            "class": r.get("class"),
+            "status": r["status"],
+            "reason": r.get("reason", ""),
+            "metrics": r.get("metrics", {}),
+            "files": {k: f"instances/{v}" for k, v in r.get("files", {}).items()},
+        }
+        for r in records
+    ]
 
 
 def _html(records: list[dict], agg: dict) -> str:
@@ -75,15 +96,22 @@ def _html(records: list[dict], agg: dict) -> str:
     for r in records:
         m = r.get("metrics", {})
         files = r.get("files", {})
-        img = (f'<a href="instances/{e(files["overlay"])}"><img src="instances/'
-               f'{e(files["overlay"])}" loading="lazy"></a>') if "overlay" in files else ""
-        links = " ".join(f'<a href="instances/{e(v)}">{e(k)}</a>' for k, v in files.items()
-                         if k != "overlay")
+        img = (
+            (
+                f'<a href="instances/{e(files["overlay"])}"><img src="instances/'
+                f'{e(files["overlay"])}" loading="lazy"></a>'
+            )
+            if "overlay" in files
+            else ""
+        )
+        links = " ".join(
+            f'<a href="instances/{e(v)}">{e(k)}</a>' for k, v in files.items() if k != "overlay"
+        )
         stats = " · ".join(f"{c} {_fmt(m.get(c))}" for c in _COLUMNS if _fmt(m.get(c)))
         cls = "ok" if r["status"] == "ok" else "failed"
         cards.append(
             f'<div class="card {cls}">{img}<div><b>{e(r["id"])}</b> ({e(str(r.get("class")))})'
-            f'</div><div>{e(stats) if cls == "ok" else e(r.get("reason", ""))}</div>'
+            f"</div><div>{e(stats) if cls == 'ok' else e(r.get('reason', ''))}</div>"
             f'<div class="links">{links}</div></div>'
         )
     return (

@@ -11,11 +11,11 @@ finished exactly when its record exists: a re-run skips those (unless ``overwrit
 from __future__ import annotations
 
 import dataclasses
-import logging
 import json
+import logging
 import math
 from collections import defaultdict
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -33,7 +33,7 @@ from fitting.defaults import default_priors
 from fitting.metrics import pck
 from fitting.overlay import draw_overlay
 from fitting.pipeline import DeMRFitter, PipelineOutput
-from fitting.problem import Observations
+from fitting.problem import BodyParams, Observations
 from fitting.readers import AnnotationError, Instance, read_annotations
 from fitting.render import coverage_mask
 from fitting.report import write_reports
@@ -49,30 +49,57 @@ INSTANCE_DIR = "instances"
 class RunConfig:
     """Options of a fitting run (``scripts/fit.py``)."""
 
-    human_model: str = field(default="human", metadata={
-        "help": "human model: a file path, 'smpl' (official, required), 'human' (official if "
-                "registered, else built-in) or 'builtin_human'"})
-    quadruped_model: str = field(default="quadruped", metadata={
-        "help": "quadruped model: a file path, 'smal', 'quadruped' or 'builtin_quadruped'"})
-    layout: str | None = field(default=None, metadata={
-        "help": "keypoint layout of the annotations when it cannot be recognised"})
-    class_override: str | None = field(default=None, metadata={
-        "help": "class of every instance (person, dog, horse, cow, cat, ...)"})
-    default_family: str = field(default="dog", metadata={
-        "help": "family for animals of unknown species"})
-    holdout: tuple[str, ...] = field(default=(), metadata={
-        "help": "keypoints (names or 0-based indices of the input layout) left out of the "
-                "objective and only evaluated"})
+    human_model: str = field(
+        default="human",
+        metadata={
+            "help": "human model: a file path, 'smpl' (official, required), 'human' (official if "
+            "registered, else built-in) or 'builtin_human'"
+        },
+    )
+    quadruped_model: str = field(
+        default="quadruped",
+        metadata={
+            "help": "quadruped model: a file path, 'smal', 'quadruped' or 'builtin_quadruped'"
+        },
+    )
+    layout: str | None = field(
+        default=None,
+        metadata={"help": "keypoint layout of the annotations when it cannot be recognised"},
+    )
+    class_override: str | None = field(
+        default=None,
+        metadata={"help": "class of every instance (person, dog, horse, cow, cat, ...)"},
+    )
+    default_family: str = field(
+        default="dog", metadata={"help": "family for animals of unknown species"}
+    )
+    holdout: tuple[str, ...] = field(
+        default=(),
+        metadata={
+            "help": "keypoints (names or 0-based indices of the input layout) left out of the "
+            "objective and only evaluated"
+        },
+    )
     batch_size: int = field(default=16, metadata={"help": "instances fitted together"})
     threads: int = field(default=0, metadata={"help": "torch CPU threads (0: torch's default)"})
-    device: str = field(default="cpu", metadata={
-        "help": "torch device for fitting: cpu, cuda, cuda:1, mps, ..."})
+    device: str = field(
+        default="cpu", metadata={"help": "torch device for fitting: cpu, cuda, cuda:1, mps, ..."}
+    )
     overwrite: bool = field(default=False, metadata={"help": "refit finished instances"})
-    mesh_formats: tuple[str, ...] = field(default=("obj", "glb"), metadata={
-        "help": "mesh files per instance (obj, ply, glb)"})
+    mesh_formats: tuple[str, ...] = field(
+        default=("obj", "glb"), metadata={"help": "mesh files per instance (obj, ply, glb)"}
+    )
     overlays: bool = field(default=True, metadata={"help": "write overlay PNGs"})
-    mimic: bool = field(default=True, metadata={
-        "help": "also fit the other class's body to the sub-keypoints"})
+    mimic: bool = field(
+        default=True, metadata={"help": "also fit the other class's body to the sub-keypoints"}
+    )
+    init: str = field(
+        default="regressor",
+        metadata={
+            "help": "initialisation: 'regressor' (the learned DeMR regressor, when one is "
+            "available) or 'keypoints' (yaw hypotheses with closed-form placement)"
+        },
+    )
     fit: FitConfig = field(default_factory=FitConfig)
 
 
@@ -95,8 +122,9 @@ def resolve_holdout(names: Iterable[str], layout: str) -> np.ndarray:
         if n.isdigit():
             k = int(n)
             if k >= lay.num_keypoints:
-                raise ValueError(f"holdout index {k} out of range for {layout} "
-                                 f"({lay.num_keypoints} keypoints)")
+                raise ValueError(
+                    f"holdout index {k} out of range for {layout} ({lay.num_keypoints} keypoints)"
+                )
             mask[k] = True
         else:
             mask[lay.index(n)] = True
@@ -108,13 +136,27 @@ def _record_path(out: Path, iid: str) -> Path:
 
 
 def _failed(inst_id: str, image: str, cls: str | None, reason: str) -> dict:
-    return {"id": inst_id, "image": image, "class": cls, "status": "failed", "reason": reason,
-            "metrics": {}, "files": {}}
+    return {
+        "id": inst_id,
+        "image": image,
+        "class": cls,
+        "status": "failed",
+        "reason": reason,
+        "metrics": {},
+        "files": {},
+    }
+
+
+#: ``init_fn(instances, body_class) -> BodyParams`` (camera frame, one row per instance) or None
+Initializer = Callable[[list[Instance], str], "BodyParams | None"]
 
 
 class _Job:
-    def __init__(self, cfg: RunConfig, out: Path, classes: set[str]) -> None:
+    def __init__(
+        self, cfg: RunConfig, out: Path, classes: set[str], initializer: Initializer | None = None
+    ) -> None:
         self.cfg, self.out = cfg, out
+        self.initializer = initializer if cfg.init == "regressor" else None
         if cfg.threads > 0:
             torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.fit.seed)
@@ -132,17 +174,20 @@ class _Job:
                 continue
             model = BodyModel(load_model(spec), torch.float32).to(self.device)
             self.models[cls] = model
-            self.priors[cls] = tuple(None if p is None else p.to(self.device)
-                                     for p in default_priors(model))
+            self.priors[cls] = tuple(
+                None if p is None else p.to(self.device) for p in default_priors(model)
+            )
             log.info("%s model: %s (%d vertices)", cls, model.name, model.num_vertices)
-        self.fitter = DeMRFitter(self.models, cfg.fit,
-                                 {c: p[0] for c, p in self.priors.items()},
-                                 {c: p[1] for c, p in self.priors.items()})
+        self.fitter = DeMRFitter(
+            self.models,
+            cfg.fit,
+            {c: p[0] for c, p in self.priors.items()},
+            {c: p[1] for c, p in self.priors.items()},
+        )
 
     # ---------------------------------------------------------------- one batch
     def fit_batch(self, insts: list[Instance]) -> list[dict]:
         cls = insts[0].body_class
-        layout = insts[0].layout
         model = self.models[cls]
         records: dict[int, dict] = {}
         images, masks, keep = {}, {}, []
@@ -152,18 +197,21 @@ class _Job:
                 images[i] = inst.load_image() if self.cfg.overlays else None
                 masks[i] = inst.mask.load() if inst.mask is not None else None
                 if masks[i] is not None and masks[i].shape != tuple(hw):
-                    raise AnnotationError(f"mask {masks[i].shape} does not match image {hw}",
-                                          inst.source)
+                    raise AnnotationError(
+                        f"mask {masks[i].shape} does not match image {hw}", inst.source
+                    )
                 keep.append((i, hw))
             except (AnnotationError, OSError, ValueError) as exc:
                 records[i] = _failed(inst.id, str(inst.image_path), inst.family or cls, str(exc))
         if keep:
             sub = [insts[i] for i, _ in keep]
             obs = self._observations(sub, [hw for _, hw in keep], [masks[i] for i, _ in keep])
-            result = self.fitter.fit(obs, cls, mimic=self.cfg.mimic)
-            for k, (i, hw) in enumerate(keep):
-                records[i] = self._write_instance(insts[i], k, obs, result, images.get(i),
-                                                  masks[i], model)
+            init = self.initializer(sub, cls) if self.initializer is not None else None
+            result = self.fitter.fit(obs, cls, init=init, mimic=self.cfg.mimic)
+            for k, (i, _hw) in enumerate(keep):
+                records[i] = self._write_instance(
+                    insts[i], k, obs, result, images.get(i), masks[i], model
+                )
         return [records[i] for i in range(len(insts))]
 
     def _observations(self, insts: list[Instance], sizes, masks) -> Observations:
@@ -195,15 +243,27 @@ class _Job:
                     idx.append(-1)
             cls_idx = torch.tensor(idx)
         return Observations(
-            layout=layout, keypoints=kp, confidence=conf, eval_confidence=ev,
+            layout=layout,
+            keypoints=kp,
+            confidence=conf,
+            eval_confidence=ev,
             image_size=torch.tensor(sizes, dtype=torch.float64),
-            bbox=torch.tensor(boxes, dtype=torch.float64), masks=list(masks), class_index=cls_idx,
+            bbox=torch.tensor(boxes, dtype=torch.float64),
+            masks=list(masks),
+            class_index=cls_idx,
         )
 
     # ---------------------------------------------------------------- outputs
-    def _write_instance(self, inst: Instance, k: int, obs: Observations, res: PipelineOutput,
-                        image: np.ndarray | None, mask: np.ndarray | None,
-                        model: BodyModel) -> dict:
+    def _write_instance(
+        self,
+        inst: Instance,
+        k: int,
+        obs: Observations,
+        res: PipelineOutput,
+        image: np.ndarray | None,
+        mask: np.ndarray | None,
+        model: BodyModel,
+    ) -> dict:
         q = res.primary.quality[k]
         cls = inst.family or inst.body_class
         if q.status != "ok":
@@ -211,47 +271,74 @@ class _Job:
         d = self.out / INSTANCE_DIR
         p = res.primary.params
         with torch.no_grad():
-            body = model(p.betas[k : k + 1].float().to(self.device),
-                         p.pose[k : k + 1].float().to(self.device),
-                         p.transl[k : k + 1].float().to(self.device))
+            body = model(
+                p.betas[k : k + 1].float().to(self.device),
+                p.pose[k : k + 1].float().to(self.device),
+                p.transl[k : k + 1].float().to(self.device),
+            )
         verts = body.vertices[0].double().cpu()
         h, w = (int(v) for v in obs.image_size[k])
         principal = torch.tensor([[w / 2, h / 2]], dtype=torch.float64)
         vpx, depth = project_perspective(verts[None], p.focal[k : k + 1].double(), principal)
         files: dict[str, str] = {}
         for fmt in self.cfg.mesh_formats:
-            files[f"mesh_{fmt}"] = save_mesh(d / f"{inst.id}.{fmt}", verts.numpy(),
-                                             model.faces.cpu().numpy()).name
+            files[f"mesh_{fmt}"] = save_mesh(
+                d / f"{inst.id}.{fmt}", verts.numpy(), model.faces.cpu().numpy()
+            ).name
         metrics = self._metrics(inst, k, obs, res, vpx, depth, mask, model)
         mimic = None
-        arrays = {"betas": p.betas[k].numpy(), "pose": p.pose[k].numpy(),
-                  "transl": p.transl[k].numpy(), "focal": np.array(float(p.focal[k])),
-                  "vertices": verts.numpy().astype(np.float32)}
+        arrays = {
+            "betas": p.betas[k].numpy(),
+            "pose": p.pose[k].numpy(),
+            "transl": p.transl[k].numpy(),
+            "focal": np.array(float(p.focal[k])),
+            "vertices": verts.numpy().astype(np.float32),
+        }
         if res.mimic is not None and res.mimic.quality[k].status == "ok":
             mp, mq = res.mimic.params, res.mimic.quality[k]
             other = "quadruped" if inst.body_class == "human" else "human"
             mm = self.models[other]
             with torch.no_grad():
-                mb = mm(mp.betas[k : k + 1].float().to(self.device),
-                        mp.pose[k : k + 1].float().to(self.device),
-                        mp.transl[k : k + 1].float().to(self.device))
+                mb = mm(
+                    mp.betas[k : k + 1].float().to(self.device),
+                    mp.pose[k : k + 1].float().to(self.device),
+                    mp.transl[k : k + 1].float().to(self.device),
+                )
             for fmt in self.cfg.mesh_formats:
                 files[f"mimic_mesh_{fmt}"] = save_mesh(
-                    d / f"{inst.id}_mimic.{fmt}", mb.vertices[0].cpu().numpy(),
+                    d / f"{inst.id}_mimic.{fmt}",
+                    mb.vertices[0].cpu().numpy(),
                     mm.faces.cpu().numpy(),
-                    color=(120, 160, 255)).name
-            mimic = {"model": mm.name, "layout": res.mimic_layout,
-                     "params": {"betas": mp.betas[k], "pose": mp.pose[k], "transl": mp.transl[k]},
-                     "quality": dataclasses.asdict(mq)}
-            arrays.update(mimic_betas=mp.betas[k].numpy(), mimic_pose=mp.pose[k].numpy(),
-                          mimic_transl=mp.transl[k].numpy())
+                    color=(120, 160, 255),
+                ).name
+            mimic = {
+                "model": mm.name,
+                "layout": res.mimic_layout,
+                "params": {"betas": mp.betas[k], "pose": mp.pose[k], "transl": mp.transl[k]},
+                "quality": dataclasses.asdict(mq),
+            }
+            arrays.update(
+                mimic_betas=mp.betas[k].numpy(),
+                mimic_pose=mp.pose[k].numpy(),
+                mimic_transl=mp.transl[k].numpy(),
+            )
         atomic_savez(d / f"{inst.id}.npz", arrays)
         files["params"] = f"{inst.id}.npz"
         if image is not None:
             hold = resolve_holdout(self.cfg.holdout, inst.layout)
-            pic = draw_overlay(image, vpx[0].numpy(), depth[0].numpy(), verts.numpy(),
-                               model.faces.cpu().numpy(), inst.layout, inst.keypoints,
-                               inst.confidence, res.primary.keypoints_2d[k].numpy(), hold, mask)
+            pic = draw_overlay(
+                image,
+                vpx[0].numpy(),
+                depth[0].numpy(),
+                verts.numpy(),
+                model.faces.cpu().numpy(),
+                inst.layout,
+                inst.keypoints,
+                inst.confidence,
+                res.primary.keypoints_2d[k].numpy(),
+                hold,
+                mask,
+            )
             ok, png = cv2.imencode(".png", cv2.cvtColor(pic, cv2.COLOR_RGB2BGR))
             if ok:
                 atomic_write_bytes(d / f"{inst.id}_overlay.png", png.tobytes())
@@ -259,15 +346,29 @@ class _Job:
         quality = dataclasses.asdict(q)
         quality["score"] = _score(metrics)
         record = {
-            "id": inst.id, "image": str(inst.image_path), "class": cls,
-            "body_class": inst.body_class, "layout": inst.layout, "status": "ok", "reason": "",
-            "source": str(inst.source), "model": model.name,
-            "camera": {"focal": float(p.focal[k]), "principal": [w / 2, h / 2],
-                       "image_size": [h, w], "frame": "camera: +X right, +Y down, +Z forward"},
+            "id": inst.id,
+            "image": str(inst.image_path),
+            "class": cls,
+            "body_class": inst.body_class,
+            "layout": inst.layout,
+            "status": "ok",
+            "reason": "",
+            "source": str(inst.source),
+            "model": model.name,
+            "camera": {
+                "focal": float(p.focal[k]),
+                "principal": [w / 2, h / 2],
+                "image_size": [h, w],
+                "frame": "camera: +X right, +Y down, +Z forward",
+            },
             "params": {"betas": p.betas[k], "pose": p.pose[k], "transl": p.transl[k]},
-            "quality": quality, "metrics": metrics,
-            "keypoints_2d": res.primary.keypoints_2d[k], "keypoints_3d": res.primary.keypoints_3d[k],
-            "joints_3d": res.primary.joints_3d[k], "mimic": mimic, "files": files,
+            "quality": quality,
+            "metrics": metrics,
+            "keypoints_2d": res.primary.keypoints_2d[k],
+            "keypoints_3d": res.primary.keypoints_3d[k],
+            "joints_3d": res.primary.joints_3d[k],
+            "mimic": mimic,
+            "files": files,
         }
         record = _to_lists(record)
         atomic_write_json(_record_path(self.out, inst.id), record)
@@ -322,8 +423,14 @@ def _to_lists(obj):
     return obj
 
 
-def run_fit(annotations: str | Path, out_dir: str | Path, images_dir: str | Path | None = None,
-            cfg: RunConfig | None = None, progress: bool = True) -> RunSummary:
+def run_fit(
+    annotations: str | Path,
+    out_dir: str | Path,
+    images_dir: str | Path | None = None,
+    cfg: RunConfig | None = None,
+    progress: bool = True,
+    initializer: Initializer | None = None,
+) -> RunSummary:
     """Fit every instance of an annotation file (or folder) and write the results.
 
     Args:
@@ -333,6 +440,8 @@ def run_fit(annotations: str | Path, out_dir: str | Path, images_dir: str | Path
         images_dir: image folder (default: resolved relative to the annotation file).
         cfg: run options.
         progress: show a progress bar.
+        initializer: learned initialisation (e.g. the DeMR regressor's), used when
+            ``cfg.init == "regressor"``; without one the keypoint initialisation is used.
 
     Returns:
         :class:`RunSummary` of all instances (including earlier runs' finished ones).
@@ -341,8 +450,12 @@ def run_fit(annotations: str | Path, out_dir: str | Path, images_dir: str | Path
     out = Path(out_dir)
     (out / INSTANCE_DIR).mkdir(parents=True, exist_ok=True)
     insts, failures = read_annotations(
-        annotations, images_dir, layout=cfg.layout, class_override=cfg.class_override,
-        errors="collect", default_family=cfg.default_family,
+        annotations,
+        images_dir,
+        layout=cfg.layout,
+        class_override=cfg.class_override,
+        errors="collect",
+        default_family=cfg.default_family,
     )
     records: dict[str, dict] = {}
     for f in failures:
@@ -362,9 +475,18 @@ def run_fit(annotations: str | Path, out_dir: str | Path, images_dir: str | Path
                 log.warning("%s is unreadable; refitting %s", rp, inst.id)
         todo[(inst.body_class, inst.layout)].append(inst)
     n_todo = sum(len(v) for v in todo.values())
-    log.info("%d instances (%d finished earlier, %d unreadable records), %d to fit",
-             len(insts), len(insts) - n_todo, len(failures), n_todo)
-    job = _Job(cfg, out, {c for c, _ in todo}) if n_todo else None
+    log.info(
+        "%d instances (%d finished earlier, %d unreadable records), %d to fit",
+        len(insts),
+        len(insts) - n_todo,
+        len(failures),
+        n_todo,
+    )
+    if cfg.init not in ("regressor", "keypoints"):
+        raise ValueError(f"init must be 'regressor' or 'keypoints', got {cfg.init!r}")
+    if cfg.init == "regressor" and initializer is None:
+        log.info("no regressor available: using the keypoint initialisation")
+    job = _Job(cfg, out, {c for c, _ in todo}, initializer) if n_todo else None
     bar = None
     if progress and n_todo:
         from tqdm import tqdm

@@ -74,12 +74,19 @@ def make_crop_grid(
         # OpenCV puts pixel centres at integer coordinates; ours are at index + 0.5, so
         # u = s (x + 0.5 - origin) - 0.5 for source index x and grid index u
         affine[:, 2] += 0.5 * (s - 1)
-        targets[i] = cv2.warpAffine(src, affine, (resolution, resolution), flags=cv2.INTER_LINEAR,
-                                    borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        targets[i] = cv2.warpAffine(
+            src,
+            affine,
+            (resolution, resolution),
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0,
+        )
     dev = bbox.device
     return CropGrid(
         torch.as_tensor(origin, dtype=dtype, device=dev),
-        torch.as_tensor(scale, dtype=dtype, device=dev), resolution,
+        torch.as_tensor(scale, dtype=dtype, device=dev),
+        resolution,
         torch.as_tensor(targets, dtype=dtype, device=dev),
     )
 
@@ -90,7 +97,10 @@ def _face_mask(depth: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
 
 
 def silhouette_term(
-    verts_px: torch.Tensor, depth: torch.Tensor, faces: torch.Tensor, grid: CropGrid,
+    verts_px: torch.Tensor,
+    depth: torch.Tensor,
+    faces: torch.Tensor,
+    grid: CropGrid,
     sigma: float,
 ) -> torch.Tensor:
     """Negative soft IoU (B,) of the projected mesh against the grid targets.
@@ -103,18 +113,25 @@ def silhouette_term(
         sigma: soft-silhouette blur in grid pixels.
     """
     g = grid.to_grid(verts_px)
-    soft = soft_silhouette(g, faces, (grid.resolution, grid.resolution), sigma=sigma,
-                           face_mask=_face_mask(depth, faces))
+    soft = soft_silhouette(
+        g,
+        faces,
+        (grid.resolution, grid.resolution),
+        sigma=sigma,
+        face_mask=_face_mask(depth, faces),
+    )
     return silhouette_iou_loss(soft, grid.target)
 
 
 @torch.no_grad()
-def hard_iou(verts_px: torch.Tensor, depth: torch.Tensor, faces: torch.Tensor,
-             grid: CropGrid) -> torch.Tensor:
+def hard_iou(
+    verts_px: torch.Tensor, depth: torch.Tensor, faces: torch.Tensor, grid: CropGrid
+) -> torch.Tensor:
     """(B,) IoU of the hard-rasterised mesh and the target (> 0.5) on the crop grid."""
     g = grid.to_grid(verts_px)
-    cov = coverage_mask(g, faces, (grid.resolution, grid.resolution),
-                        face_mask=_face_mask(depth, faces))
+    cov = coverage_mask(
+        g, faces, (grid.resolution, grid.resolution), face_mask=_face_mask(depth, faces)
+    )
     tgt = grid.target > 0.5
     inter = (cov & tgt).flatten(1).sum(1).double()
     union = (cov | tgt).flatten(1).sum(1).double()

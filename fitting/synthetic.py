@@ -39,8 +39,9 @@ class SyntheticBatch:
     keypoints_3d: torch.Tensor
 
 
-def random_pose(model: BodyModel, b: int, scale: float, gen: torch.Generator,
-                limits=None) -> torch.Tensor:
+def random_pose(
+    model: BodyModel, b: int, scale: float, gen: torch.Generator, limits=None
+) -> torch.Tensor:
     """(B,J-1,3) random local rotations: N(0, scale²) per axis-angle component.
 
     With ``limits`` (a ``priors.JointLimitPrior``) every component is clamped into its joint's
@@ -101,8 +102,12 @@ def make_synthetic(
     pitch = (torch.rand(batch, generator=gen, dtype=torch.float64) * 2 - 1) * math.radians(
         max_pitch_deg
     )
-    r_yaw = axis_angle_to_matrix(torch.stack([torch.zeros_like(yaw), yaw, torch.zeros_like(yaw)], -1))
-    r_pitch = axis_angle_to_matrix(torch.stack([pitch, torch.zeros_like(pitch), torch.zeros_like(pitch)], -1))
+    r_yaw = axis_angle_to_matrix(
+        torch.stack([torch.zeros_like(yaw), yaw, torch.zeros_like(yaw)], -1)
+    )
+    r_pitch = axis_angle_to_matrix(
+        torch.stack([pitch, torch.zeros_like(pitch), torch.zeros_like(pitch)], -1)
+    )
     root = r_pitch @ r_yaw @ BODY_TO_CAMERA.double()
     body = random_pose(model, batch, pose_scale, gen, limits)
     pose = torch.cat([matrix_to_axis_angle(root)[:, None], body], 1)
@@ -113,7 +118,9 @@ def make_synthetic(
         centre = (v.amax(1) + v.amin(1)) / 2
         depth = focal * extent / (fill * min(h, w))
         transl = torch.stack([-centre[:, 0], -centre[:, 1], depth - centre[:, 2]], -1)
-        transl[:, :2] += (torch.rand(batch, 2, generator=gen, dtype=torch.float64) - 0.5) * 0.1 * depth[:, None]
+        transl[:, :2] += (
+            (torch.rand(batch, 2, generator=gen, dtype=torch.float64) - 0.5) * 0.1 * depth[:, None]
+        )
         out = model(betas.to(dt), pose.to(dt), transl.to(dt))
         principal = torch.tensor([w / 2, h / 2], dtype=torch.float64).expand(batch, 2)
         kp3d = out.keypoints(layout).double()

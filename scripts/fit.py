@@ -20,8 +20,11 @@ from fitting.run import RunConfig, run_fit
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="fit.py", description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="fit.py",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     ap.add_argument("annotations", nargs="?", help="annotation file or folder")
     ap.add_argument("--out", help="output folder")
     ap.add_argument("--images", default=None, help="image folder (default: next to annotations)")
@@ -55,15 +58,18 @@ def main(argv: list[str] | None = None) -> int:
     if not args.annotations or not args.out:
         ap.error("ANNOTATIONS and --out are required")
     try:
-        summary = run_fit(args.annotations, args.out, args.images, cfg,
-                          progress=not args.no_progress)
+        summary = run_fit(
+            args.annotations, args.out, args.images, cfg, progress=not args.no_progress
+        )
     except (FileNotFoundError, ValueError, KeyError) as exc:
         logging.getLogger("fit").error("%s", exc)
         return 2
     agg = summary.aggregate
-    print(f"{agg['ok']}/{agg['instances']} fitted; IoU {agg.get('iou')}, "
-          f"PCK@0.15 {agg.get('pck@0.15')}, held-out PCK@0.15 {agg.get('holdout_pck@0.15')}; "
-          f"report: {args.out}/index.html")
+    print(
+        f"{agg['ok']}/{agg['instances']} fitted; IoU {agg.get('iou')}, "
+        f"PCK@0.15 {agg.get('pck@0.15')}, held-out PCK@0.15 {agg.get('holdout_pck@0.15')}; "
+        f"report: {args.out}/index.html"
+    )
     return 0 if agg["ok"] > 0 or agg["instances"] == 0 else 1
 
 

@@ -20,11 +20,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="examples", help="output folder (default: %(default)s)")
     ap.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
     args = ap.parse_args(argv)
-    models = {"human": BodyModel(load_model("builtin_human"), torch.float64),
-              "quadruped": BodyModel(load_model("builtin_quadruped"), torch.float64)}
+    models = {
+        "human": BodyModel(load_model("builtin_human"), torch.float64),
+        "quadruped": BodyModel(load_model("builtin_quadruped"), torch.float64),
+    }
     priors = {c: default_priors(m) for c, m in models.items()}
-    path = make_examples(args.out, models, {c: p[0] for c, p in priors.items()},
-                         {c: p[1] for c, p in priors.items()}, seed=args.seed)
+    path = make_examples(
+        args.out,
+        models,
+        {c: p[0] for c, p in priors.items()},
+        {c: p[1] for c, p in priors.items()},
+        seed=args.seed,
+    )
     print(f"wrote {path}")
     return 0
 

@@ -14,8 +14,14 @@ from fitting.optim import BatchedAdam
 from fitting.synthetic import make_synthetic
 from tests.conftest import make_tiny_keypoint_model
 
-FAST = FitConfig(yaw_hypotheses=4, rigid_iterations=15, select_iterations=10, pose_iterations=30,
-                 silhouette_iterations=5, mimic_iterations=0)
+FAST = FitConfig(
+    yaw_hypotheses=4,
+    rigid_iterations=15,
+    select_iterations=10,
+    pose_iterations=30,
+    silhouette_iterations=5,
+    mimic_iterations=0,
+)
 
 
 @pytest.fixture(scope="module")
@@ -46,11 +52,11 @@ def test_samples_are_independent(tiny):
 def test_degenerate_inputs_give_failure_records(tiny):
     syn = make_synthetic(tiny, "coco17", 5, seed=3)
     obs = syn.obs
-    obs.keypoints[1] = float("nan")                      # no usable keypoint
+    obs.keypoints[1] = float("nan")  # no usable keypoint
     obs.confidence[2] = 0.0
-    obs.confidence[2, 0] = 1.0                           # a single keypoint
-    obs.masks[3] = np.zeros_like(obs.masks[3])           # empty mask: fitted without silhouette
-    obs.bbox[4, 2:] = 0.0                                # degenerate box
+    obs.confidence[2, 0] = 1.0  # a single keypoint
+    obs.masks[3] = np.zeros_like(obs.masks[3])  # empty mask: fitted without silhouette
+    obs.bbox[4, 2:] = 0.0  # degenerate box
     out = BodyFitter(tiny, FAST).fit(obs)
     st = [q.status for q in out.quality]
     assert st == ["ok", "failed", "failed", "ok", "failed"]
@@ -95,7 +101,10 @@ def test_batched_adam_masks_samples():
 
 def test_projection_centre_and_depth():
     pts = torch.tensor([[[0.0, 0.0, 2.0], [1.0, -1.0, 4.0]]], dtype=torch.float64)
-    px, depth = project_perspective(pts, torch.tensor([100.0], dtype=torch.float64),
-                                    torch.tensor([[50.0, 40.0]], dtype=torch.float64))
+    px, depth = project_perspective(
+        pts,
+        torch.tensor([100.0], dtype=torch.float64),
+        torch.tensor([[50.0, 40.0]], dtype=torch.float64),
+    )
     np.testing.assert_allclose(px[0], [[50, 40], [75, 15]])
     np.testing.assert_allclose(depth[0], [2, 4])

@@ -1,11 +1,9 @@
 """End-to-end fitting runs: the fit.py contract, resume after a kill, bad input."""
 
 import json
-import shutil
 
 import numpy as np
 import pytest
-import torch
 
 from bodymodels import BodyModel, load_model
 from fitting.config import FitConfig
@@ -13,8 +11,14 @@ from fitting.examples import make_examples
 from fitting.run import RunConfig, resolve_holdout, run_fit
 from tests.conftest import shared_path
 
-FAST_FIT = FitConfig(yaw_hypotheses=4, rigid_iterations=20, select_iterations=10,
-                     pose_iterations=30, silhouette_iterations=10, mimic_iterations=20)
+FAST_FIT = FitConfig(
+    yaw_hypotheses=4,
+    rigid_iterations=20,
+    select_iterations=10,
+    pose_iterations=30,
+    silhouette_iterations=10,
+    mimic_iterations=20,
+)
 
 
 def fast_cfg(**kw) -> RunConfig:
@@ -32,8 +36,9 @@ def person_examples(tmp_path_factory):
 
 def test_summary_contract_and_files(person_examples, tmp_path):
     out = tmp_path / "out"
-    s = run_fit(person_examples, out, cfg=fast_cfg(mimic=False, holdout=("left_wrist", "3")),
-                progress=False)
+    s = run_fit(
+        person_examples, out, cfg=fast_cfg(mimic=False, holdout=("left_wrist", "3")), progress=False
+    )
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary) == {"aggregate", "instances"}
     (inst,) = summary["instances"]
@@ -48,7 +53,7 @@ def test_summary_contract_and_files(person_examples, tmp_path):
     assert rec["camera"]["focal"] > 0
     for f in inst["files"].values():
         assert (out / f).is_file(), f
-    assert (out / "index.html").read_text().count("class=\"card ok\"") == 1
+    assert (out / "index.html").read_text().count('class="card ok"') == 1
     assert (out / "summary.csv").read_text().startswith("id,image,class,status")
     assert s.aggregate["ok"] == 1
 
@@ -131,8 +136,7 @@ def test_holdout_by_name_and_index():
 
 def test_coco_people_sample(tmp_path):
     ann = shared_path("data", "mmpose_samples", "coco", "test_coco.json")
-    s = run_fit(ann, tmp_path / "coco", cfg=fast_cfg(mimic=False, overlays=False),
-                progress=False)
+    s = run_fit(ann, tmp_path / "coco", cfg=fast_cfg(mimic=False, overlays=False), progress=False)
     ok = [r for r in s.records if r["status"] == "ok"]
     assert len(ok) >= 10
     assert np.nanmean([r["metrics"]["pck@0.15"] for r in ok]) > 0.8
