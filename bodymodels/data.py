@@ -148,12 +148,19 @@ class BodyModelData:
             keys = set(z.files)
         except (OSError, ValueError, EOFError) as exc:
             raise ModelFileError(f"{path}: not a readable .npz model file: {exc}") from exc
+        return cls.from_arrays(z, keys, str(path))
+
+    @classmethod
+    def from_arrays(cls, z, keys: set[str] | None = None, where: str = "<arrays>") -> BodyModelData:
+        """Build the record from a mapping with the `.npz` format's keys (e.g. a builder's dict)."""
+        keys = set(z.keys() if keys is None else keys)
+        path = where
 
         def get(key: str) -> np.ndarray:
             if key not in keys:
                 raise ModelFileError(f"{path}: missing key {key!r} (see docs/model_format.md)")
             try:
-                return z[key]
+                return np.asarray(z[key])
             except Exception as exc:  # zipfile errors on a truncated member
                 raise ModelFileError(f"{path}: cannot read {key!r}: {exc}") from exc
 
@@ -187,7 +194,7 @@ class BodyModelData:
             frame_rotation=get("frame_rotation") if "frame_rotation" in keys else None,
             licence=str(get("licence")) if "licence" in keys else "",
             provenance=str(get("provenance")) if "provenance" in keys else "",
-            source_path=str(path),
+            source_path=None if path == "<arrays>" else str(path),
         )
 
     def to_npz(self, path: str | Path, dtype: type = np.float32) -> None:

@@ -85,6 +85,12 @@ class BodyModel(nn.Module):
             vids = np.flatnonzero(np.abs(np.asarray(vw)).sum(0) > 0)
             self.register_buffer(f"kp_{lay}_vids", torch.as_tensor(vids), persistent=False)
             buf(f"kp_{lay}_vwsub", np.asarray(vw)[:, vids])
+            # the rows of the vertex arrays those keypoints need, for the fast path
+            buf(f"kp_{lay}_tpl", np.asarray(data.v_template)[vids])
+            buf(f"kp_{lay}_sdirs", np.asarray(data.shapedirs)[vids])
+            buf(f"kp_{lay}_w", np.asarray(data.weights)[vids])
+            if data.posedirs is not None:
+                buf(f"kp_{lay}_pdirs", np.asarray(data.posedirs)[vids])
 
     # ------------------------------------------------------------------ properties
     @property
@@ -144,6 +150,20 @@ class BodyModel(nn.Module):
         Returns:
             :class:`BodyModelOutput` with vertices (B,V,3) and joints (B,J,3).
         """
+        betas, rotmats, transl = self._inputs(betas, pose, transl, batch_size)
+        rest_joints = self.rest_joints(betas)
+        sel = (lambda t: t) if vertex_ids is None else (lambda t: t[vertex_ids])
+        verts, joints = lbs(
+            betas, rotmats, sel(self.v_template), sel(self.shapedirs), None, sel(self.weights),
+            self.parents, None if self.posedirs is None else sel(self.posedirs), rest_joints,
+        )  # fmt: skip
+        if transl is not None:
+            verts = verts + transl[:, None]
+            joints = joints + transl[:, None]
+        return BodyModelOutput(verts, joints, self)
+
+    def _inputs(self, betas, pose, transl, batch_size=None):
+        """Defaults, pose conversion, frame rotation and batch checks shared by the paths."""
         ref = next((t for t in (betas, pose, transl) if t is not None), None)
         b = ref.shape[0] if ref is not None else (batch_size or 1)
         dtype, device = self.v_template.dtype, self.v_template.device
@@ -159,21 +179,16 @@ class BodyModel(nn.Module):
             if t is not None and t.shape[0] != b:
                 raise ValueError(f"{name} has batch size {t.shape[0]}, expected {b}")
         betas = betas.to(dtype)
+        if betas.shape[-1] > self.num_betas:
+            raise ValueError(
+                f"betas have {betas.shape[-1]} components but the model has {self.num_betas}"
+            )
+        return betas, rotmats, None if transl is None else transl.to(dtype)
+
+    def rest_joints(self, betas: torch.Tensor) -> torch.Tensor:
+        """(B,S') betas -> (B,J,3) shaped rest joints (exactly ``J_regressor`` of the shaped mesh)."""
         s = betas.shape[-1]
-        if s > self.num_betas:
-            raise ValueError(f"betas have {s} components but the model has {self.num_betas}")
-        rest_joints = self.j_template + torch.einsum(
-            "bs,jcs->bjc", betas, self.j_shapedirs[..., :s]
-        )
-        sel = (lambda t: t) if vertex_ids is None else (lambda t: t[vertex_ids])
-        verts, joints = lbs(
-            betas, rotmats, sel(self.v_template), sel(self.shapedirs), None, sel(self.weights),
-            self.parents, None if self.posedirs is None else sel(self.posedirs), rest_joints,
-        )  # fmt: skip
-        if transl is not None:
-            verts = verts + transl[:, None].to(dtype)
-            joints = joints + transl[:, None].to(dtype)
-        return BodyModelOutput(verts, joints, self)
+        return self.j_template + torch.einsum("bs,jcs->bjc", betas, self.j_shapedirs[..., :s])
 
     def keypoints(
         self,
@@ -190,11 +205,26 @@ class BodyModel(nn.Module):
             keypoints (B,K,3) and joints (B,J,3), identical to the full forward's.
         """
         jw, _ = self._kp_buffers(layout)
-        vids = getattr(self, f"kp_{layout}_vids")
-        out = self.forward(betas, pose, transl, vertex_ids=vids)
-        kp = torch.einsum("kj,bjc->bkc", jw, out.joints)
-        kp = kp + torch.einsum("kv,bvc->bkc", getattr(self, f"kp_{layout}_vwsub"), out.vertices)
-        return kp, out.joints
+        sub = {n: getattr(self, f"kp_{layout}_{n}", None) for n in ("tpl", "sdirs", "w", "pdirs")}
+        betas, rotmats, transl = self._inputs(betas, pose, transl)
+        rest_joints = self.rest_joints(betas)
+        verts, joints = lbs(
+            betas,
+            rotmats,
+            sub["tpl"],
+            sub["sdirs"],
+            None,
+            sub["w"],
+            self.parents,
+            sub["pdirs"],
+            rest_joints,
+        )
+        if transl is not None:
+            verts = verts + transl[:, None]
+            joints = joints + transl[:, None]
+        kp = torch.einsum("kj,bjc->bkc", jw, joints)
+        kp = kp + torch.einsum("kv,bvc->bkc", getattr(self, f"kp_{layout}_vwsub"), verts)
+        return kp, joints
 
     def regress_keypoints(
         self, vertices: torch.Tensor, joints: torch.Tensor, layout: str

@@ -99,7 +99,9 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:  # run as `python scripts/build_human_model.py`
     sys.path.insert(0, str(REPO))
 
+from bodymodels.data import BodyModelData  # noqa: E402
 from bodymodels.layouts import get_layout, layout_names  # noqa: E402
+from bodymodels.regressors import sparsify_keypoint_regressors  # noqa: E402
 from bodymodels.skeletons import SMPL_JOINT_NAMES, SMPL_PARENTS  # noqa: E402
 
 MODEL_NAME = "demr_human_v1"
@@ -158,6 +160,7 @@ KEYPOINT_RADIUS = 0.05  # m, base support of the re-fitted Anny COCO points
 RADIUS_SCALES = (1.0, 1.5, 2.0, 2.5, 3.0)
 MAX_JOINT_ERROR = 0.007  # m, accepted per-joint worst case over the validation bodies
 MAX_KEYPOINT_ERROR = 0.003  # m, likewise for the COCO keypoints
+SPARSE_KP_VERTICES = 32  # vertices kept per keypoint (bodymodels.regressors)
 RIDGE = 1e-4  # ridge strength relative to the mean diagonal of the normal equations
 
 KEYPOINT_NOTES = """Keypoint definitions of demr_human_v1 (K = Anny COCO point, J = SMPL joint):
@@ -1098,6 +1101,16 @@ def build(cfg: BuildConfig) -> tuple[dict[str, np.ndarray], dict]:
     for lay, (jw, vw) in layouts.items():
         arrays[f"kp_{lay}_joint_weights"] = jw.astype(f32)
         arrays[f"kp_{lay}_vertex_weights"] = vw.astype(f32)
+    # keypoint-only fitting skins only the vertices the keypoints use: keep 32 per keypoint
+    record = BodyModelData.from_arrays(arrays)
+    metrics["sparse_keypoint_error"] = sparsify_keypoint_regressors(
+        record, SPARSE_KP_VERTICES, mirror=res.mirror
+    )
+    for lay, (_, vw) in record.keypoint_regressors.items():
+        arrays[f"kp_{lay}_vertex_weights"] = vw.astype(f32)
+    provenance["sparse_keypoint_vertices"] = SPARSE_KP_VERTICES
+    provenance["sparse_keypoint_error"] = metrics["sparse_keypoint_error"]
+    arrays["provenance"] = np.array(json.dumps(provenance, indent=1))
     metrics["build_seconds"] = round(time.time() - t0, 1)
     metrics["anny_load_seconds"] = round(t_anny, 1)
     return arrays, metrics
