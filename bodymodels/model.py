@@ -186,7 +186,7 @@ class BodyModel(nn.Module):
         return betas, rotmats, None if transl is None else transl.to(dtype)
 
     def rest_joints(self, betas: torch.Tensor) -> torch.Tensor:
-        """(B,S') betas -> (B,J,3) shaped rest joints (exactly ``J_regressor`` of the shaped mesh)."""
+        """(B,S') betas -> (B,J,3) shaped rest joints (= ``J_regressor`` of the shaped mesh)."""
         s = betas.shape[-1]
         return self.j_template + torch.einsum("bs,jcs->bjc", betas, self.j_shapedirs[..., :s])
 
