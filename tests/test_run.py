@@ -142,3 +142,33 @@ def test_coco_people_sample(tmp_path):
     assert np.nanmean([r["metrics"]["pck@0.15"] for r in ok]) > 0.8
     failed = [r for r in s.records if r["status"] != "ok"]
     assert all("usable keypoints" in r["reason"] for r in failed)
+
+
+def test_bundled_examples_end_to_end_with_mimic(tmp_path):
+    from pathlib import Path
+
+    ann = Path(__file__).resolve().parents[1] / "examples" / "annotations.json"
+    s = run_fit(ann, tmp_path / "ex", cfg=fast_cfg(), progress=False)
+    by_id = {r["id"]: r for r in s.records}
+    assert set(by_id) == {"person", "dog", "horse", "cow"}
+    assert {r["class"] for r in s.records} == {"human", "dog", "horse", "cow"}
+    for r in s.records:
+        assert r["status"] == "ok", r["reason"]
+        assert r["metrics"]["pck@0.15"] > 0.7 and r["metrics"]["iou"] > 0.6
+        assert r["mimic"] is not None and "mimic_mesh_obj" in r["files"]
+    assert by_id["dog"]["mimic"]["model"] == "demr_human_v1"
+    assert by_id["person"]["mimic"]["model"] == "demr_quadruped_v1"
+
+
+def test_stanford_extra_sample_with_holdout(tmp_path):
+    ann = shared_path("data", "stanford_extra_sample", "StanfordExtra_sample_dev.json")
+    s = run_fit(
+        ann,
+        tmp_path / "se",
+        cfg=fast_cfg(mimic=False, overlays=False, holdout=("left_ear_tip", "tail_end")),
+        progress=False,
+    )
+    ok = [r for r in s.records if r["status"] == "ok"]
+    assert len(ok) == 12 and all(r["class"] == "dog" for r in ok)
+    assert np.nanmean([r["metrics"]["iou"] for r in ok]) > 0.55  # fast settings; see bench
+    assert all("holdout_pck@0.15" in r["metrics"] for r in ok)
