@@ -130,7 +130,10 @@ def main() -> None:
     ap.add_argument("--cases", type=int, default=100)
     ap.add_argument("--batch", type=int, default=50)
     ap.add_argument("--quick", action="store_true", help="20 cases, no profile")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (default: %(default)s)")
+    ap.add_argument("--speed-only", action="store_true", help="skip the recovery part")
     args = ap.parse_args()
+    torch.set_num_threads(args.threads)
     cfg = FitConfig()
     stamp = datetime.now(UTC).isoformat(timespec="seconds")
     lines = [
@@ -138,8 +141,9 @@ def main() -> None:
         f"torch={torch.__version__} config=defaults"
     ]
     cases = 20 if args.quick else args.cases
-    recovery("builtin_quadruped", "stanford_extra24", cases, args.batch, cfg, lines)
-    recovery("builtin_human", "coco17", cases, args.batch, cfg, lines)
+    if not args.speed_only:
+        recovery("builtin_quadruped", "stanford_extra24", cases, args.batch, cfg, lines)
+        recovery("builtin_human", "coco17", cases, args.batch, cfg, lines)
     if not args.quick:
         speed("builtin_quadruped", "stanford_extra24", cfg, lines)
         speed("builtin_human", "coco17", cfg, lines)

@@ -81,7 +81,9 @@ class RunConfig:
         },
     )
     batch_size: int = field(default=16, metadata={"help": "instances fitted together"})
-    threads: int = field(default=0, metadata={"help": "torch CPU threads (0: torch's default)"})
+    threads: int = field(default=1, metadata={
+        "help": "torch CPU threads (0: torch's default); fitting's many small tensor operations "
+                "run fastest on one thread"})
     device: str = field(
         default="cpu", metadata={"help": "torch device for fitting: cpu, cuda, cuda:1, mps, ..."}
     )

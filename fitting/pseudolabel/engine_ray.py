@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import collections
 import logging
+import re
+import socket
 from collections.abc import Iterable, Iterator
 
 from fitting.pseudolabel.config import PseudoLabelConfig
@@ -33,6 +35,29 @@ def _import_ray():
             "--engine ray needs Ray, which is not installed: pip install 'demr[distributed]' "
             f"(or 'ray[default]>=2.9'); ({exc})") from None
     return ray
+
+
+_HOST_PORT = re.compile(r"^(?:ray://)?\[?([^\]/]+?)\]?:(\d+)$")
+
+
+def check_reachable(address: str | None, timeout: float = 5.0) -> None:
+    """Fail fast for a ``host:port`` (or ``ray://host:port``) address nobody listens on.
+
+    ``ray.init`` itself waits a long time for an unreachable cluster; ``None``, ``"auto"`` and
+    ``"local"`` are left to Ray.
+
+    Raises:
+        RayUnavailableError: the TCP connection is refused or times out.
+    """
+    m = _HOST_PORT.match(address or "")
+    if m is None:
+        return
+    host, port = m.group(1), int(m.group(2))
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            pass
+    except OSError as exc:
+        raise RayUnavailableError(f"cannot reach a Ray cluster at {address}: {exc}") from None
 
 
 class _Actor:
@@ -69,6 +94,7 @@ class RayEngine:
         self.ray = ray
         self._started = False
         if not ray.is_initialized():
+            check_reachable(address)
             try:
                 ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
             except (ConnectionError, RuntimeError, ValueError) as exc:

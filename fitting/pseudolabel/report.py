@@ -40,6 +40,8 @@ def _finite(vals) -> np.ndarray:
 
 
 def _reason_tests(reason: str) -> list[str]:
+    if reason.startswith("fit failed"):
+        return ["fit failed"]  # the fitter's own reason may contain "; "
     out = []
     for part in reason.split("; "):
         part = part.strip()
@@ -159,9 +161,11 @@ def draw_histograms(records: list[dict], cfg: PseudoLabelConfig, bins: int = 30,
                         _INK, 1, cv2.LINE_AA)
         cv2.putText(canvas, str(top), (x0 + 5, up + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.4, _INK, 1,
                     cv2.LINE_AA)
-    cv2.putText(canvas, "green: accepted, red: rejected, blue line: threshold",
-                (10, 2 * ph - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.4, _INK, 1, cv2.LINE_AA)
-    return canvas
+    foot = np.full((22, 2 * pw, 3), 255, np.uint8)
+    cv2.putText(foot, "green: accepted, red: rejected, blue line: threshold (values above the "
+                "99th percentile in the last bin)", (10, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.4, _INK,
+                1, cv2.LINE_AA)
+    return np.concatenate([canvas, foot])
 
 
 # ---------------------------------------------------------------------- contact sheet
