@@ -21,7 +21,14 @@ from typing import Any, TypeVar
 
 from bodymodels.atomic import atomic_write_json
 
-__all__ = ["add_config_arguments", "config_from_args", "save_config", "load_config", "help_of"]
+__all__ = [
+    "add_config_arguments",
+    "config_from_args",
+    "config_defaults",
+    "save_config",
+    "load_config",
+    "help_of",
+]
 
 T = TypeVar("T")
 
@@ -90,6 +97,19 @@ def config_from_args(cls: type[T], args: argparse.Namespace, prefix: str = "") -
         else:
             kwargs[f.name] = getattr(args, (prefix + f.name).replace(".", "__"))
     return cls(**kwargs)
+
+
+def config_defaults(cfg: Any, prefix: str = "") -> dict[str, Any]:
+    """Argparse ``dest -> value`` for every field of ``cfg`` (for ``parser.set_defaults``), so a
+    loaded config becomes the defaults that command-line options still override."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(cfg):
+        v = getattr(cfg, f.name)
+        if dataclasses.is_dataclass(v):
+            out.update(config_defaults(v, f"{prefix}{f.name}__"))
+        else:
+            out[prefix + f.name] = v
+    return out
 
 
 def save_config(path: str | Path, cfg: Any) -> None:

@@ -14,7 +14,13 @@ import argparse
 import logging
 import sys
 
-from bodymodels.config import add_config_arguments, config_from_args, load_config, save_config
+from bodymodels.config import (
+    add_config_arguments,
+    config_defaults,
+    config_from_args,
+    load_config,
+    save_config,
+)
 from bodymodels.layouts import LAYOUTS
 from fitting.run import RunConfig, run_fit
 
@@ -49,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.config:
         base = load_config(args.config, RunConfig)
-        ap.set_defaults(**_flatten(base))
+        ap.set_defaults(**config_defaults(base))
         args = ap.parse_args(argv)
     cfg = config_from_args(RunConfig, args)
     if args.save_config:
@@ -71,19 +77,6 @@ def main(argv: list[str] | None = None) -> int:
         f"report: {args.out}/index.html"
     )
     return 0 if agg["ok"] > 0 or agg["instances"] == 0 else 1
-
-
-def _flatten(cfg, prefix: str = "") -> dict:
-    import dataclasses
-
-    out = {}
-    for f in dataclasses.fields(cfg):
-        v = getattr(cfg, f.name)
-        if dataclasses.is_dataclass(v):
-            out.update(_flatten(v, f"{prefix}{f.name}__"))
-        else:
-            out[prefix + f.name] = v
-    return out
 
 
 if __name__ == "__main__":

@@ -14,41 +14,40 @@ fitting.pseudolabel.config.PseudoLabelConfig / fitting.config.FitConfig.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import logging
 import sys
 
-from bodymodels.config import add_config_arguments, config_from_args, load_config, save_config
+from bodymodels.config import (
+    add_config_arguments,
+    config_defaults,
+    config_from_args,
+    load_config,
+    save_config,
+)
 from fitting.pseudolabel import PseudoLabelConfig, export_for_priors, pseudo_label
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="pseudo_label.py", description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="pseudo_label.py",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     ap.add_argument("annotations", nargs="?", help="annotation file or folder")
     ap.add_argument("--out", help="output folder (shards/, manifest.jsonl, report)")
     ap.add_argument("--images", default=None, help="image folder (default: next to annotations)")
     ap.add_argument("--config", default=None, help="JSON config written by --save-config")
     ap.add_argument("--save-config", default=None, help="write the resolved config and exit")
-    ap.add_argument("--export-priors", default=None,
-                    help="also write the accepted betas as a .npz table for "
-                         "'scripts/build_priors.py table'")
+    ap.add_argument(
+        "--export-priors",
+        default=None,
+        help="also write the accepted betas as a .npz table for 'scripts/build_priors.py table'",
+    )
     ap.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING, ERROR")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     ap.add_argument("--no-report", action="store_true", help="skip the report files")
     add_config_arguments(ap, PseudoLabelConfig)
     return ap
-
-
-def _flatten(cfg, prefix: str = "") -> dict:
-    out = {}
-    for f in dataclasses.fields(cfg):
-        v = getattr(cfg, f.name)
-        if dataclasses.is_dataclass(v):
-            out.update(_flatten(v, f"{prefix}{f.name}__"))
-        else:
-            out[prefix + f.name] = v
-    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -57,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
     log = logging.getLogger("pseudo_label")
     if args.config:
-        ap.set_defaults(**_flatten(load_config(args.config, PseudoLabelConfig)))
+        ap.set_defaults(**config_defaults(load_config(args.config, PseudoLabelConfig)))
         args = ap.parse_args(argv)
     try:
         cfg = config_from_args(PseudoLabelConfig, args)
@@ -71,8 +70,14 @@ def main(argv: list[str] | None = None) -> int:
     from fitting.pseudolabel.engine_ray import RayUnavailableError
 
     try:
-        s = pseudo_label(args.annotations, args.out, args.images, cfg,
-                         progress=not args.no_progress, report=not args.no_report)
+        s = pseudo_label(
+            args.annotations,
+            args.out,
+            args.images,
+            cfg,
+            progress=not args.no_progress,
+            report=not args.no_report,
+        )
         if args.export_priors and s.accepted:
             export_for_priors(args.out, args.export_priors)
     except RayUnavailableError as exc:
@@ -82,9 +87,11 @@ def main(argv: list[str] | None = None) -> int:
         log.error("%s", exc)
         return 2
     total = s.accepted + s.rejected + s.failed
-    print(f"{s.accepted}/{total} accepted ({s.rejected} rejected, {s.failed} failed, "
-          f"{s.fitted} fitted now, {s.unreadable} unreadable records); "
-          f"manifest: {args.out}/manifest.jsonl")
+    print(
+        f"{s.accepted}/{total} accepted ({s.rejected} rejected, {s.failed} failed, "
+        f"{s.fitted} fitted now, {s.unreadable} unreadable records); "
+        f"manifest: {args.out}/manifest.jsonl"
+    )
     return 0
 
 
