@@ -55,6 +55,10 @@ class FitConfig:
     yaw_hypotheses: int = field(
         default=8, metadata={"help": "initial orientations (yaw steps of 360/N degrees) tried"}
     )
+    init_with_hypotheses: bool = field(
+        default=True,
+        metadata={"help": "with a given initialisation (regressor), still try the yaw hypotheses"},
+    )
     rigid_iterations: int = field(
         default=40, metadata={"help": "iterations of the rigid stage (orientation, translation)"}
     )

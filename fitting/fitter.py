@@ -336,8 +336,9 @@ class BodyFitter:
 
         Args:
             obs: observations in the model's keypoint layout ``obs.layout``.
-            init: optional initial parameters (e.g. the regressor's); when given, its root
-                orientation replaces the yaw hypotheses.
+            init: optional initial parameters (e.g. the regressor's): an extra hypothesis that
+                competes with the yaw hypotheses (``config.init_with_hypotheses``), or the only
+                start.
             keep_translation: start from ``init.transl`` instead of the closed-form placement.
 
         Returns:
@@ -391,19 +392,22 @@ class BodyFitter:
         params0 = self._start_params(obs, init, focal)
         if nb == 0:
             return self._output(obs, params0, quality, principal)
+        yaw = yaw_hypotheses(cfg.yaw_hypotheses, dt)[None].expand(nb, -1, -1, -1)
         if init is not None:
-            hyps = axis_angle_to_matrix(init.pose[vidx, 0].to(dt))[:, None]
+            start = axis_angle_to_matrix(init.pose[vidx, 0].to(dt))[:, None]
+            # the learned start competes with the yaw hypotheses unless told otherwise
+            hyps = torch.cat([start, yaw], 1) if cfg.init_with_hypotheses else start
         else:
-            hyps = yaw_hypotheses(cfg.yaw_hypotheses, dt)[None].expand(nb, -1, -1, -1)
+            hyps = yaw
         nh = hyps.shape[1]
         rep = vidx.repeat_interleave(nh)  # instance index of each problem
         cls = obs.class_index[rep] if obs.class_index is not None else None
-        betas0 = init.betas[rep].to(dt) if init is not None else self._initial_betas(cls, len(rep))
-        body0 = (
-            init.pose[rep, 1:].to(dt)
-            if init is not None
-            else torch.zeros(len(rep), self.model.num_joints - 1, 3, dtype=dt)
-        )
+        betas0 = self._initial_betas(cls, len(rep))
+        body0 = torch.zeros(len(rep), self.model.num_joints - 1, 3, dtype=dt)
+        if init is not None:  # hypothesis 0 of each instance starts from the given parameters
+            first = torch.arange(nb) * nh
+            betas0[first] = init.betas[vidx].to(dt)
+            body0[first] = init.pose[vidx, 1:].to(dt)
         st = _State.pack(
             hyps.reshape(-1, 3, 3),
             torch.zeros(len(rep), 3, dtype=dt),
@@ -426,11 +430,14 @@ class BodyFitter:
         # rigid fit on the trunk and head when enough of them are visible
         ntorso = ((tg["confidence"] * torso) > 0).sum(-1)
         kpw = torch.where((ntorso >= 3)[:, None], torso, ones)
+        self._closed_form_placement(st, tg, kpw)
         if init is not None and keep_translation:
-            st.set("txy", init.transl[rep, :2].to(dt))
-            st.set("log_tz", init.transl[rep, 2:].to(dt).clamp_min(_MIN_DEPTH).log())
-        else:
-            self._closed_form_placement(st, tg, kpw)
+            first = torch.arange(nb) * nh
+            txy, log_tz = st._get("txy").clone(), st._get("log_tz").clone()
+            txy[first] = init.transl[vidx, :2].to(dt)
+            log_tz[first] = init.transl[vidx, 2:].to(dt).clamp_min(_MIN_DEPTH).log()
+            st.set("txy", txy)
+            st.set("log_tz", log_tz)
         iters = torch.zeros(len(rep), dtype=torch.long)
         conv = torch.ones(len(rep), dtype=torch.bool)
         tr = self._optimise(

@@ -101,6 +101,7 @@ class DeMRFitter:
             select_iterations=0,
             pose_iterations=self.config.mimic_iterations,
             min_keypoints=3,
+            init_with_hypotheses=False,
         )
         self.mimic_fitters = {
             c: BodyFitter(m, mimic_cfg, shape_priors.get(c), joint_limits.get(c))

@@ -108,3 +108,20 @@ def test_projection_centre_and_depth():
     )
     np.testing.assert_allclose(px[0], [[50, 40], [75, 15]])
     np.testing.assert_allclose(depth[0], [2, 4])
+
+
+def test_initialisation_competes_with_the_hypotheses(tiny):
+    from fitting.problem import BodyParams
+
+    syn = make_synthetic(tiny, "coco17", 3, seed=6, noise_px=0.0, masks=False)
+    t = syn.truth
+    init = BodyParams(t.betas, t.pose, t.transl, t.focal)
+    free = BodyFitter(tiny, FAST).fit(syn.obs)
+    with_init = BodyFitter(tiny, FAST).fit(syn.obs, init, keep_translation=True)
+    for a, b in zip(free.quality, with_init.quality, strict=True):
+        assert b.loss <= a.loss + 1e-6
+    assert all(q.hypothesis == 0 for q in with_init.quality)  # the true start wins
+    only = BodyFitter(tiny, dataclasses.replace(FAST, init_with_hypotheses=False)).fit(
+        syn.obs, init, keep_translation=True
+    )
+    assert all(q.hypothesis == 0 for q in only.quality)
