@@ -43,6 +43,34 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def regressor_initializer(cfg: RunConfig):
+    """The shipped DeMR regressor as ``init_fn(instances, body_class) -> BodyParams``, or None
+    (``--init keypoints``, or no regressor checkpoint installed)."""
+    if cfg.init != "regressor":
+        return None
+    try:
+        import torch
+
+        from fitting.problem import BodyParams
+        from regressor.initializer import RegressorInitializer
+
+        reg = RegressorInitializer(device=cfg.device, focal_factor=cfg.fit.focal_factor)
+    except (ImportError, FileNotFoundError) as exc:
+        logging.getLogger("fit").warning("regressor unavailable (%s): keypoint initialisation", exc)
+        return None
+
+    def init_fn(instances, body_class):
+        preds = [p.params_for(body_class) for p in reg.predict(instances)]
+        return BodyParams(
+            *(
+                torch.cat([getattr(p, f) for p in preds])
+                for f in ("betas", "pose", "transl", "focal")
+            )
+        )
+
+    return init_fn
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
@@ -65,7 +93,12 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("ANNOTATIONS and --out are required")
     try:
         summary = run_fit(
-            args.annotations, args.out, args.images, cfg, progress=not args.no_progress
+            args.annotations,
+            args.out,
+            args.images,
+            cfg,
+            progress=not args.no_progress,
+            initializer=regressor_initializer(cfg),
         )
     except (FileNotFoundError, ValueError, KeyError) as exc:
         logging.getLogger("fit").error("%s", exc)
