@@ -44,31 +44,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def regressor_initializer(cfg: RunConfig):
-    """The shipped DeMR regressor as ``init_fn(instances, body_class) -> BodyParams``, or None
+    """The shipped DeMR regressor as ``init_fn(instances, body_class)``, or None
     (``--init keypoints``, or no regressor checkpoint installed)."""
     if cfg.init != "regressor":
         return None
-    try:
-        import torch
+    from regressor.initializer import DEFAULT_CHECKPOINT
 
-        from fitting.problem import BodyParams
-        from regressor.initializer import RegressorInitializer
-
-        reg = RegressorInitializer(device=cfg.device, focal_factor=cfg.fit.focal_factor)
-    except (ImportError, FileNotFoundError) as exc:
-        logging.getLogger("fit").warning("regressor unavailable (%s): keypoint initialisation", exc)
-        return None
-
-    def init_fn(instances, body_class):
-        preds = [p.params_for(body_class) for p in reg.predict(instances)]
-        return BodyParams(
-            *(
-                torch.cat([getattr(p, f) for p in preds])
-                for f in ("betas", "pose", "transl", "focal")
-            )
+    if not DEFAULT_CHECKPOINT.is_file():
+        logging.getLogger("fit").warning(
+            "no regressor checkpoint at %s: keypoint initialisation", DEFAULT_CHECKPOINT
         )
+        return None
+    from regressor.hooks import FitInitializer
 
-    return init_fn
+    return FitInitializer(device=cfg.device, focal_factor=cfg.fit.focal_factor)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -50,6 +50,23 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _initializer(cfg: PseudoLabelConfig):
+    """The shipped regressor as a picklable initialiser, or None (``--init keypoints`` or no
+    checkpoint installed)."""
+    if cfg.init != "regressor":
+        return None
+    from regressor.initializer import DEFAULT_CHECKPOINT
+
+    if not DEFAULT_CHECKPOINT.is_file():
+        logging.getLogger("pseudo_label").warning(
+            "no regressor checkpoint at %s: keypoint initialisation", DEFAULT_CHECKPOINT
+        )
+        return None
+    from regressor.hooks import PseudoLabelInitializer
+
+    return PseudoLabelInitializer(focal_factor=cfg.fit.focal_factor)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
@@ -75,6 +92,7 @@ def main(argv: list[str] | None = None) -> int:
             args.out,
             args.images,
             cfg,
+            init_fn=_initializer(cfg),
             progress=not args.no_progress,
             report=not args.no_report,
         )

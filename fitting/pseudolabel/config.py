@@ -50,6 +50,9 @@ class PseudoLabelConfig:
         "help": "class of every instance (person, dog, horse, cow, cat, ...)"})
     default_family: str = field(default="dog", metadata={
         "help": "family for animals of unknown species"})
+    init: str = field(default="regressor", metadata={
+        "help": "initialisation: 'regressor' (the shipped DeMR regressor competes with the yaw "
+                "hypotheses and gives the regressor-fit disagreement) or 'keypoints'"})
     engine: str = field(default="local", metadata={
         "help": "'local' (in-process or --workers processes) or 'ray' (Ray actors)"})
     address: str | None = field(default=None, metadata={

@@ -1,0 +1,59 @@
+"""The regressor as the fitting jobs' learned initialisation (picklable, loaded lazily).
+
+``fitting`` may not import ``regressor``, so the jobs take an initialiser callable; these two
+adapters wrap :class:`regressor.initializer.RegressorInitializer` for them. They hold only
+their options until first called, so they can be sent to worker processes and Ray actors,
+each of which then loads its own copy of the network.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from fitting.problem import BodyParams
+
+__all__ = ["FitInitializer", "PseudoLabelInitializer"]
+
+
+class _Lazy:
+    def __init__(
+        self, checkpoint: str | Path | None = None, device: str = "cpu", focal_factor: float = 1.5
+    ) -> None:
+        self.checkpoint, self.device, self.focal_factor = checkpoint, device, focal_factor
+        self._reg = None
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_reg": None}
+
+    def _predict(self, instances):
+        if self._reg is None:
+            from regressor.initializer import RegressorInitializer
+
+            self._reg = RegressorInitializer(
+                self.checkpoint, device=self.device, focal_factor=self.focal_factor
+            )
+        return self._reg.predict(instances)
+
+
+class FitInitializer(_Lazy):
+    """``init_fn(instances, body_class) -> BodyParams`` (one row per instance) for
+    :func:`fitting.run.run_fit`."""
+
+    def __call__(self, instances, body_class: str) -> BodyParams:
+        preds = [p.params_for(body_class) for p in self._predict(instances)]
+        return BodyParams(
+            *(
+                torch.cat([getattr(p, f) for p in preds])
+                for f in ("betas", "pose", "transl", "focal")
+            )
+        )
+
+
+class PseudoLabelInitializer(_Lazy):
+    """``init_fn(instances) -> [BodyParams, ...]`` for :func:`fitting.pseudolabel.pseudo_label`."""
+
+    def __call__(self, instances) -> list[BodyParams]:
+        preds = self._predict(instances)
+        return [p.params_for(inst.body_class) for p, inst in zip(preds, instances, strict=True)]
