@@ -52,8 +52,11 @@ def batch(models):
 
 def test_backbone_parameter_counts_match_torchvision():
     # torchvision totals minus the 1000-way fc layer
-    expected = {"resnet18": 11_689_512 - 513_000, "resnet34": 21_797_672 - 513_000,
-                "resnet50": 25_557_032 - 2_049_000}
+    expected = {
+        "resnet18": 11_689_512 - 513_000,
+        "resnet34": 21_797_672 - 513_000,
+        "resnet50": 25_557_032 - 2_049_000,
+    }
     for name, n in expected.items():
         with torch.device("meta"):
             net = build_backbone(name)
@@ -174,8 +177,7 @@ def test_checkpoint_round_trip(models, tmp_path):
     cfg = TrainConfig(model=tiny_cfg())
     net = DeMRNet(cfg.model, h, a).eval()
     path = tmp_path / "ck.pt"
-    save_checkpoint(path, {"config": dataclasses.asdict(cfg), "model": net.state_dict(),
-                           "step": 3})
+    save_checkpoint(path, {"config": dataclasses.asdict(cfg), "model": net.state_dict(), "step": 3})
     net2, mcfg, _, _ = load_regressor(path)
     assert mcfg == cfg.model
     x = torch.rand(2, 3, 64, 64)
@@ -192,10 +194,28 @@ def _script(name: str):
 
 def test_train_script_smoke_and_resume(tmp_path):
     train_mod = _script("train_regressor")
-    args = ["--out-dir", str(tmp_path / "run"), "--model-backbone", "resnet18",
-            "--model-width", "8", "--model-input-size", "64", "--model-head-hidden", "32",
-            "--batch-size", "4", "--log-every", "1", "--data-synthetic-size", "8",
-            "--data-mask-size", "32", "--threads", "1"]
+    args = [
+        "--out-dir",
+        str(tmp_path / "run"),
+        "--model-backbone",
+        "resnet18",
+        "--model-width",
+        "8",
+        "--model-input-size",
+        "64",
+        "--model-head-hidden",
+        "32",
+        "--batch-size",
+        "4",
+        "--log-every",
+        "1",
+        "--data-synthetic-size",
+        "8",
+        "--data-mask-size",
+        "32",
+        "--threads",
+        "1",
+    ]
     assert train_mod.main(args + ["--steps", "1"]) == 0
     ck = load_checkpoint(tmp_path / "run" / "checkpoint.pt")
     assert ck["step"] == 1 and ck["config"]["model"]["width"] == 8
@@ -213,13 +233,13 @@ def test_train_script_smoke_and_resume(tmp_path):
 def test_initializer_camera_frame(models, tmp_path):
     from regressor.data import crop_image
     from regressor.initializer import RegressorInitializer
+
     h, a = models
     torch.manual_seed(1)
     cfg = TrainConfig(model=tiny_cfg())
     net = DeMRNet(cfg.model, h, a).eval()
     path = tmp_path / "ck.pt"
-    save_checkpoint(path, {"config": dataclasses.asdict(cfg), "model": net.state_dict(),
-                           "step": 0})
+    save_checkpoint(path, {"config": dataclasses.asdict(cfg), "model": net.state_dict(), "step": 0})
     hgt, wid = 120, 200
     img = np.random.default_rng(0).integers(0, 255, (hgt, wid, 3), dtype=np.uint8)
     box = (120.0, 10.0, 60.0, 80.0)  # off-centre: the crop rotation matters
@@ -234,8 +254,9 @@ def test_initializer_camera_frame(models, tmp_path):
         x = torch.from_numpy(crop_image(img, cx, cy, side, 64)).permute(2, 0, 1)[None] / 255.0
         out = net(x.float())
         for body in bodies:
-            model, br, lay = ((h, out.human, "coco17") if body == "human"
-                              else (a, out.animal, "animal_pose20"))
+            model, br, lay = (
+                (h, out.human, "coco17") if body == "human" else (a, out.animal, "animal_pose20")
+            )
             p = pred.params_for(body)
             assert p.betas.shape == (1, model.num_betas)
             assert p.pose.shape == (1, model.num_joints, 3)
@@ -244,8 +265,9 @@ def test_initializer_camera_frame(models, tmp_path):
             # perspective projection of the converted body == the network's weak-perspective
             # keypoints mapped from the crop to the image
             kp_cam = model(p.betas.float(), p.pose.float(), p.transl.float()).keypoints(lay)
-            px, _ = project_perspective(kp_cam.double(), p.focal,
-                                        torch.tensor([[wid / 2, hgt / 2]]))
+            px, _ = project_perspective(
+                kp_cam.double(), p.focal, torch.tensor([[wid / 2, hgt / 2]])
+            )
             _, kps = project_branch(model, br, [lay])
             wp = kps[lay][0].double() * side / 2 + torch.tensor([cx, cy])
             assert (px[0] - wp).norm(dim=-1).max() < 0.03 * side
@@ -255,14 +277,17 @@ def test_weak_perspective_of_synthetic_truth(models, batch):
     """Synthetic 2D labels are consistent with the crop-frame 3D truth (sanity of the data)."""
     h, _ = models
     i = int(torch.nonzero(batch["is_human"])[0])
-    out = h(batch["gt_betas"][i:i + 1, :h.num_betas], batch["gt_pose"][i:i + 1, :h.num_joints])
+    out = h(
+        batch["gt_betas"][i : i + 1, : h.num_betas], batch["gt_pose"][i : i + 1, : h.num_joints]
+    )
     kp = out.keypoints("coco17")
-    j = batch["gt_joints"][i:i + 1, :h.num_joints]
+    j = batch["gt_joints"][i : i + 1, : h.num_joints]
     shift = j[:, 0] - out.joints[:, 0]
     # perspective projection of the true keypoints reproduces the stored labels
     f = torch.tensor([1.5 * 64.0])
-    px, _ = project_perspective((kp + shift[:, None]).double(), f.double(),
-                                torch.tensor([[32.0, 32.0]]).double())
+    px, _ = project_perspective(
+        (kp + shift[:, None]).double(), f.double(), torch.tensor([[32.0, 32.0]]).double()
+    )
     lab = (batch["keypoints"][i, :17] + 1) * 32
     vis = batch["kp_vis"][i, :17] > 0
     assert (px[0][vis] - lab[vis].double()).norm(dim=-1).max() < 0.5
@@ -274,10 +299,17 @@ def test_paint_mesh_draws_inside_silhouette(models):
     out = h(torch.zeros(1, h.num_betas))
     v = out.vertices[0].double() * torch.tensor([1.0, -1.0, -1.0]).double()
     v[:, 2] += 4.0
-    px, d = project_perspective(v[None], torch.tensor([60.0]).double(),
-                                torch.tensor([[32.0, 32.0]]).double())
-    img = paint_mesh(np.zeros((64, 64, 3), np.uint8), px[0].numpy(), d[0].numpy(),
-                     h.faces.numpy(), v.numpy(), (1.0, 1.0, 1.0))
+    px, d = project_perspective(
+        v[None], torch.tensor([60.0]).double(), torch.tensor([[32.0, 32.0]]).double()
+    )
+    img = paint_mesh(
+        np.zeros((64, 64, 3), np.uint8),
+        px[0].numpy(),
+        d[0].numpy(),
+        h.faces.numpy(),
+        v.numpy(),
+        (1.0, 1.0, 1.0),
+    )
     assert img[32, 32].max() > 50 and img[2, 2].max() == 0
 
 
@@ -286,24 +318,31 @@ def example_instances(models, tmp_path_factory):
     from fitting.examples import make_examples
     from fitting.readers import read_annotations
     from priors.io import default_shape_prior
+
     h, a = models
     out = tmp_path_factory.mktemp("examples")
-    ann = make_examples(out, {"human": h, "quadruped": a},
-                        {"human": None, "quadruped": default_shape_prior(a.name)},
-                        image_size=(96, 128), names=("person", "dog"))
+    ann = make_examples(
+        out,
+        {"human": h, "quadruped": a},
+        {"human": None, "quadruped": default_shape_prior(a.name)},
+        image_size=(96, 128),
+        names=("person", "dog"),
+    )
     return read_annotations(ann)
 
 
 def test_real_crops_transform_keypoints_and_masks(example_instances):
     from regressor.data import LAYOUT_NAMES, RealCropDataset
+
     ds = RealCropDataset(example_instances, CLASSES, 64, mask_size=32)
     assert len(ds) == 2
     for i, inst in enumerate(ds.items):
         s = ds[i]
         assert s["image"].shape == (3, 64, 64) and bool(s["has_mask"])
         assert LAYOUT_NAMES[int(s["layout_id"])] == inst.layout
-        assert CLASSES[int(s["class_index"])] == ("human" if inst.body_class == "human"
-                                                  else inst.family)
+        assert CLASSES[int(s["class_index"])] == (
+            "human" if inst.body_class == "human" else inst.family
+        )
         cx, cy, side = crop_geometry(inst.bbox, 1.2)
         k = inst.num_keypoints
         back = s["keypoints"][:k].double() * side / 2 + torch.tensor([cx, cy])
@@ -320,11 +359,18 @@ def test_real_crops_transform_keypoints_and_masks(example_instances):
 
 def test_initializer_on_instances(models, example_instances, tmp_path):
     from regressor.initializer import RegressorInitializer
+
     h, a = models
     cfg = TrainConfig(model=tiny_cfg())
     path = tmp_path / "ck.pt"
-    save_checkpoint(path, {"config": dataclasses.asdict(cfg),
-                           "model": DeMRNet(cfg.model, h, a).state_dict(), "step": 0})
+    save_checkpoint(
+        path,
+        {
+            "config": dataclasses.asdict(cfg),
+            "model": DeMRNet(cfg.model, h, a).state_dict(),
+            "step": 0,
+        },
+    )
     preds = RegressorInitializer(path).predict(example_instances)
     assert len(preds) == 2
     for p in preds:
@@ -336,16 +382,27 @@ def test_initializer_on_instances(models, example_instances, tmp_path):
 
 def test_evaluate_script_writes_table(models, tmp_path):
     import json
+
     torch.manual_seed(0)
     h, a = models
     cfg = TrainConfig(model=tiny_cfg())
     path = tmp_path / "tiny.pt"
-    save_checkpoint(path, {"config": dataclasses.asdict(cfg),
-                           "model": DeMRNet(cfg.model, h, a).state_dict(), "step": 0})
+    save_checkpoint(
+        path,
+        {
+            "config": dataclasses.asdict(cfg),
+            "model": DeMRNet(cfg.model, h, a).state_dict(),
+            "step": 0,
+        },
+    )
     ev = _script("evaluate")
     md, js = tmp_path / "t.md", tmp_path / "m.json"
-    assert ev.main([str(path), "--synthetic", "6", "--out", str(md), "--json", str(js),
-                    "--threads", "1"]) == 0
+    assert (
+        ev.main(
+            [str(path), "--synthetic", "6", "--out", str(md), "--json", str(js), "--threads", "1"]
+        )
+        == 0
+    )
     lines = md.read_text().splitlines()
     assert lines[0].startswith("| Model | # Params | MPJPE") and len(lines) == 3
     res = json.loads(js.read_text())["tiny [synthetic]"]
@@ -362,6 +419,7 @@ def test_evaluate_script_writes_table(models, tmp_path):
 
 def test_shipped_checkpoint_loads_and_predicts():
     from regressor.initializer import DEFAULT_CHECKPOINT, RegressorInitializer
+
     if not DEFAULT_CHECKPOINT.is_file():
         pytest.skip(f"{DEFAULT_CHECKPOINT} not present")
     assert DEFAULT_CHECKPOINT.stat().st_size < 25e6
@@ -371,3 +429,27 @@ def test_shipped_checkpoint_loads_and_predicts():
     (p,) = init.predict_images([img], [(40.0, 20.0, 50.0, 60.0)])
     assert torch.isfinite(p.human.pose).all() and torch.isfinite(p.quadruped.transl).all()
     assert p.quadruped.transl[0, 2] > 0
+
+
+def test_initializer_hooks_are_picklable_and_batch_rows(tmp_path):
+    import pickle
+    from pathlib import Path
+
+    from fitting.readers import read_annotations
+    from regressor.hooks import FitInitializer, PseudoLabelInitializer
+    from regressor.initializer import DEFAULT_CHECKPOINT
+
+    if not DEFAULT_CHECKPOINT.is_file():
+        import pytest
+
+        pytest.skip("no shipped regressor checkpoint")
+    ann = Path(__file__).resolve().parents[1] / "examples" / "annotations.json"
+    insts = [i for i in read_annotations(ann) if i.body_class == "quadruped"]
+    fit_init = pickle.loads(pickle.dumps(FitInitializer()))
+    p = fit_init(insts, "quadruped")
+    assert p.betas.shape[0] == p.pose.shape[0] == p.transl.shape[0] == len(insts)
+    assert p.pose.shape[1:] == (35, 3) and (p.transl[:, 2] > 0).all()
+    fit_init(insts, "human")  # the network is loaded once and reused
+    assert pickle.loads(pickle.dumps(fit_init))._reg is None  # the network is not pickled
+    pl = PseudoLabelInitializer()(insts)
+    assert len(pl) == len(insts) and pl[0].pose.shape[-2:] == (35, 3)
