@@ -38,7 +38,7 @@ from fitting.readers import AnnotationError, Instance, read_annotations
 from fitting.render import coverage_mask
 from fitting.report import write_reports
 
-__all__ = ["RunConfig", "run_fit", "resolve_holdout", "RunSummary"]
+__all__ = ["FitJob", "RunConfig", "RunSummary", "resolve_holdout", "run_fit"]
 
 log = logging.getLogger(__name__)
 
@@ -81,9 +81,13 @@ class RunConfig:
         },
     )
     batch_size: int = field(default=16, metadata={"help": "instances fitted together"})
-    threads: int = field(default=1, metadata={
-        "help": "torch CPU threads (0: torch's default); fitting's many small tensor operations "
-                "run fastest on one thread"})
+    threads: int = field(
+        default=1,
+        metadata={
+            "help": "torch CPU threads (0: torch's default); fitting's many small tensor "
+            "operations run fastest on one thread"
+        },
+    )
     device: str = field(
         default="cpu", metadata={"help": "torch device for fitting: cpu, cuda, cuda:1, mps, ..."}
     )
@@ -153,7 +157,13 @@ def _failed(inst_id: str, image: str, cls: str | None, reason: str) -> dict:
 Initializer = Callable[[list[Instance], str], "BodyParams | None"]
 
 
-class _Job:
+class FitJob:
+    """Models, priors and fitter of a run; fits batches of instances of one class and layout.
+
+    :meth:`fit_batch` fits and writes the per-instance outputs; :meth:`observations` builds
+    the fitter's input from instances (reused by :mod:`fitting.pseudolabel`).
+    """
+
     def __init__(
         self, cfg: RunConfig, out: Path, classes: set[str], initializer: Initializer | None = None
     ) -> None:
@@ -207,7 +217,7 @@ class _Job:
                 records[i] = _failed(inst.id, str(inst.image_path), inst.family or cls, str(exc))
         if keep:
             sub = [insts[i] for i, _ in keep]
-            obs = self._observations(sub, [hw for _, hw in keep], [masks[i] for i, _ in keep])
+            obs = self.observations(sub, [hw for _, hw in keep], [masks[i] for i, _ in keep])
             init = self.initializer(sub, cls) if self.initializer is not None else None
             result = self.fitter.fit(obs, cls, init=init, mimic=self.cfg.mimic)
             for k, (i, _hw) in enumerate(keep):
@@ -216,7 +226,14 @@ class _Job:
                 )
         return [records[i] for i in range(len(insts))]
 
-    def _observations(self, insts: list[Instance], sizes, masks) -> Observations:
+    def observations(self, insts: list[Instance], sizes, masks) -> Observations:
+        """Fitter input for instances of one class and layout.
+
+        Args:
+            insts: the instances.
+            sizes: their image sizes (H, W).
+            masks: per instance an (H,W) bool mask or None.
+        """
         layout = insts[0].layout
         hold = resolve_holdout(self.cfg.holdout, layout)
         kp = torch.tensor(np.stack([x.keypoints for x in insts]), dtype=torch.float64)
@@ -488,7 +505,7 @@ def run_fit(
         raise ValueError(f"init must be 'regressor' or 'keypoints', got {cfg.init!r}")
     if cfg.init == "regressor" and initializer is None:
         log.info("no regressor available: using the keypoint initialisation")
-    job = _Job(cfg, out, {c for c, _ in todo}, initializer) if n_todo else None
+    job = FitJob(cfg, out, {c for c, _ in todo}, initializer) if n_todo else None
     bar = None
     if progress and n_todo:
         from tqdm import tqdm

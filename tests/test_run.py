@@ -72,7 +72,7 @@ def test_resume_after_kill_loses_and_duplicates_nothing(person_examples, tmp_pat
     ann.write_text(json.dumps(recs))
     out = tmp_path / "out"
     calls = {"n": 0}
-    real = run_mod._Job.fit_batch
+    real = run_mod.FitJob.fit_batch
 
     def dying(self, batch):
         calls["n"] += 1
@@ -80,14 +80,14 @@ def test_resume_after_kill_loses_and_duplicates_nothing(person_examples, tmp_pat
             raise KeyboardInterrupt  # the process is killed during the second batch
         return real(self, batch)
 
-    monkeypatch.setattr(run_mod._Job, "fit_batch", dying)
+    monkeypatch.setattr(run_mod.FitJob, "fit_batch", dying)
     with pytest.raises(KeyboardInterrupt):
         run_fit(ann, out, cfg=fast_cfg(mimic=False, batch_size=1), progress=False)
     done = sorted(p.name for p in (out / "instances").glob("*.json"))
     assert done == ["p0.json"]
     assert not list((out / "instances").glob(".*tmp*"))  # no half-written files
     mtime = (out / "instances" / "p0.json").stat().st_mtime_ns
-    monkeypatch.setattr(run_mod._Job, "fit_batch", real)
+    monkeypatch.setattr(run_mod.FitJob, "fit_batch", real)
     s = run_fit(ann, out, cfg=fast_cfg(mimic=False, batch_size=1), progress=False)
     assert [r["id"] for r in s.records] == ["p0", "p1", "p2"]
     assert (out / "instances" / "p0.json").stat().st_mtime_ns == mtime  # not refitted

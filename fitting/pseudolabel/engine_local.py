@@ -1,6 +1,6 @@
 """Fitting batches of instances into label rows, in this process or in worker processes.
 
-:class:`LabelJob` reuses the fitting job of ``scripts/fit.py`` (:class:`fitting.run._Job`:
+:class:`LabelJob` reuses the fitting job of ``scripts/fit.py`` (:class:`fitting.run.FitJob`:
 models, priors, :class:`~fitting.pipeline.DeMRFitter`, observations) but writes nothing: it
 returns one *row* per instance, ``{"record": {...}, "arrays": {...} | None}``, which the parent
 streams into shards (:mod:`fitting.pseudolabel.shards`). :class:`LocalEngine` runs it in
@@ -29,7 +29,7 @@ from fitting.camera import project_perspective
 from fitting.problem import BodyParams
 from fitting.pseudolabel.config import PseudoLabelConfig
 from fitting.readers import AnnotationError, Instance
-from fitting.run import RunConfig, _Job
+from fitting.run import FitJob, RunConfig
 
 __all__ = ["InitFn", "LabelJob", "LocalEngine"]
 
@@ -57,7 +57,7 @@ def _as_batch1(p: BodyParams) -> BodyParams:
                       torch.as_tensor(p.focal, dtype=torch.float64).reshape(1))
 
 
-class LabelJob(_Job):
+class LabelJob(FitJob):
     """Models, priors and fitter of one process; :meth:`label_batch` fits without writing.
 
     Args:
@@ -106,7 +106,7 @@ class LabelJob(_Job):
                 continue
             sub = [keep[k] for k in sel]
             sub_insts = [insts[i] for i, _ in sub]
-            obs = self._observations(sub_insts, [hw for _, hw in sub], [masks[i] for i, _ in sub])
+            obs = self.observations(sub_insts, [hw for _, hw in sub], [masks[i] for i, _ in sub])
             init = None
             if with_init:
                 ps = [_as_batch1(inits[k]) for k in sel]
