@@ -60,14 +60,14 @@ class FitConfig:
         metadata={"help": "with a given initialisation (regressor), still try the yaw hypotheses"},
     )
     rigid_iterations: int = field(
-        default=25, metadata={"help": "iterations of the rigid stage (orientation, translation)"}
+        default=40, metadata={"help": "iterations of the rigid stage (orientation, translation)"}
     )
     select_iterations: int = field(
-        default=25,
+        default=40,
         metadata={"help": "pose+shape iterations run on every hypothesis before choosing one"},
     )
     pose_iterations: int = field(
-        default=120, metadata={"help": "pose+shape iterations on the chosen hypothesis"}
+        default=160, metadata={"help": "pose+shape iterations on the chosen hypothesis"}
     )
     silhouette_iterations: int = field(
         default=100, metadata={"help": "pose+shape+silhouette iterations (when a mask is given)"}
