@@ -75,10 +75,11 @@ def _common_arrays(raw: dict[str, Any], path: Path) -> dict[str, Any]:
     )
 
 
-def load_smpl(path: str | Path) -> BodyModelData:
-    """Load an official SMPL ``.pkl``/``.npz`` (24 joints) into the common record."""
+def load_smpl(path: str | Path, raw: dict[str, Any] | None = None) -> BodyModelData:
+    """Load an official SMPL ``.pkl``/``.npz`` (24 joints) into the common record
+    (``raw``: the file's contents when already read)."""
     path = Path(path)
-    a = _common_arrays(read_raw_model(path), path)
+    a = _common_arrays(read_raw_model(path) if raw is None else raw, path)
     nj = len(a["parents"])
     if nj != 24:
         raise ModelFileError(
@@ -124,14 +125,14 @@ def _smal_frame(rest_joints: np.ndarray) -> np.ndarray:
     return rot
 
 
-def load_smal(path: str | Path) -> BodyModelData:
+def load_smal(path: str | Path, raw: dict[str, Any] | None = None) -> BodyModelData:
     """Load an official SMAL ``.pkl`` (33 or 35 joints) into the common record.
 
     The file's rest frame is detected from its skeleton and recorded as ``frame_rotation``;
     left/right keypoint sources are assigned by geometry (see :mod:`bodymodels.official_maps`).
     """
     path = Path(path)
-    a = _common_arrays(read_raw_model(path), path)
+    a = _common_arrays(read_raw_model(path) if raw is None else raw, path)
     nj = len(a["parents"])
     if nj not in (33, 35) or tuple(a["parents"]) != SMAL_PARENTS[:nj]:
         raise ModelFileError(f"{path}: {nj} joints / kinematic tree differ from SMAL's 33 or 35")
@@ -175,4 +176,4 @@ def load_model_file(path: str | Path) -> BodyModelData:
             return BodyModelData.from_npz(path)
     raw = read_raw_model(path)
     nj = np.asarray(raw["kintree_table"]).shape[-1]
-    return load_smpl(path) if nj == 24 else load_smal(path)
+    return load_smpl(path, raw) if nj == 24 else load_smal(path, raw)

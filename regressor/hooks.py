@@ -8,13 +8,14 @@ each of which then loads its own copy of the network.
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import torch
 
 from fitting.problem import BodyParams
 
-__all__ = ["FitInitializer", "PseudoLabelInitializer"]
+__all__ = ["FitInitializer", "PseudoLabelInitializer", "shipped_initializer"]
 
 
 class _Lazy:
@@ -57,3 +58,20 @@ class PseudoLabelInitializer(_Lazy):
     def __call__(self, instances) -> list[BodyParams]:
         preds = self._predict(instances)
         return [p.params_for(inst.body_class) for p, inst in zip(preds, instances, strict=True)]
+
+
+def shipped_initializer(
+    kind: type[_Lazy], init: str, device: str = "cpu", focal_factor: float = 1.5
+) -> _Lazy | None:
+    """An initialiser of class ``kind`` over the shipped checkpoint, or None when ``init`` is not
+    ``"regressor"`` or no checkpoint is installed (the jobs then start from keypoints)."""
+    if init != "regressor":
+        return None
+    from regressor.initializer import DEFAULT_CHECKPOINT
+
+    if not DEFAULT_CHECKPOINT.is_file():
+        logging.getLogger(__name__).warning(
+            "no regressor checkpoint at %s: keypoint initialisation", DEFAULT_CHECKPOINT
+        )
+        return None
+    return kind(device=device, focal_factor=focal_factor)

@@ -44,20 +44,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def regressor_initializer(cfg: RunConfig):
-    """The shipped DeMR regressor as ``init_fn(instances, body_class)``, or None
-    (``--init keypoints``, or no regressor checkpoint installed)."""
-    if cfg.init != "regressor":
-        return None
-    from regressor.initializer import DEFAULT_CHECKPOINT
+    """The shipped DeMR regressor as ``init_fn(instances, body_class)``, or None."""
+    from regressor.hooks import FitInitializer, shipped_initializer
 
-    if not DEFAULT_CHECKPOINT.is_file():
-        logging.getLogger("fit").warning(
-            "no regressor checkpoint at %s: keypoint initialisation", DEFAULT_CHECKPOINT
-        )
-        return None
-    from regressor.hooks import FitInitializer
-
-    return FitInitializer(device=cfg.device, focal_factor=cfg.fit.focal_factor)
+    return shipped_initializer(FitInitializer, cfg.init, cfg.device, cfg.fit.focal_factor)
 
 
 def main(argv: list[str] | None = None) -> int:

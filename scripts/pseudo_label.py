@@ -51,20 +51,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _initializer(cfg: PseudoLabelConfig):
-    """The shipped regressor as a picklable initialiser, or None (``--init keypoints`` or no
-    checkpoint installed)."""
-    if cfg.init != "regressor":
-        return None
-    from regressor.initializer import DEFAULT_CHECKPOINT
+    """The shipped regressor as a picklable initialiser, or None."""
+    from regressor.hooks import PseudoLabelInitializer, shipped_initializer
 
-    if not DEFAULT_CHECKPOINT.is_file():
-        logging.getLogger("pseudo_label").warning(
-            "no regressor checkpoint at %s: keypoint initialisation", DEFAULT_CHECKPOINT
-        )
-        return None
-    from regressor.hooks import PseudoLabelInitializer
-
-    return PseudoLabelInitializer(focal_factor=cfg.fit.focal_factor)
+    return shipped_initializer(PseudoLabelInitializer, cfg.init, "cpu", cfg.fit.focal_factor)
 
 
 def main(argv: list[str] | None = None) -> int:
