@@ -91,8 +91,33 @@ def _levels(parents: tuple[int, ...]) -> list[tuple[list[int], list[int]]]:
     return out
 
 
+#: Problems (batch x joints) up to which forward kinematics uses pointer jumping: few large
+#: steps win while per-operation overhead dominates; level by level does less arithmetic.
+JUMP_MAX_ELEMENTS = 4096
+
+
+@lru_cache(maxsize=64)
+def _jump_plan(parents: tuple[int, ...]) -> tuple[tuple[int, ...], ...]:
+    """Ancestor index per joint for each pointer-jumping step; index ``J`` is the identity."""
+    j = len(parents)
+    depth = [0] * j
+    for k in range(1, j):
+        depth[k] = depth[parents[k]] + 1
+    anc = [j if p < 0 else p for p in parents] + [j]
+    plan = []
+    reach = 1  # every joint holds its transform relative to its ancestor `reach` levels up
+    while reach <= max(depth, default=0):
+        plan.append(tuple(anc))
+        anc = [anc[a] for a in anc]
+        reach *= 2
+    return tuple(plan)
+
+
 def forward_kinematics(
-    rotmats: torch.Tensor, rest_joints: torch.Tensor, parents: list[int] | torch.Tensor
+    rotmats: torch.Tensor,
+    rest_joints: torch.Tensor,
+    parents: list[int] | torch.Tensor,
+    method: str = "auto",
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Compose local joint rotations along the kinematic tree.
 
@@ -100,6 +125,10 @@ def forward_kinematics(
         rotmats: (B,J,3,3) rotation of each joint relative to its parent (joint 0: global).
         rest_joints: (B,J,3) joint locations in the rest pose, metres.
         parents: (J,) parent index per joint, ``parents[0] == -1`` and ``parents[j] < j``.
+        method: ``"levels"`` (one batched step per tree level), ``"jump"`` (pointer jumping:
+            every joint composes with its ancestor ``2^k`` levels up, ``ceil(log2(depth+1))``
+            steps) or ``"auto"`` (jumping for small batches, see ``JUMP_MAX_ELEMENTS``). The
+            results agree to floating-point rounding.
 
     Returns:
         posed_joints: (B,J,3) joint locations after posing.
@@ -108,16 +137,30 @@ def forward_kinematics(
     """
     parents = [int(p) for p in (parents.tolist() if torch.is_tensor(parents) else parents)]
     b, j = rest_joints.shape[:2]
-    rel = rest_joints.clone()
-    rel[:, 1:] = rest_joints[:, 1:] - rest_joints[:, parents[1:]]
-    world_r = rotmats.new_empty(b, j, 3, 3)
-    world_t = rest_joints.new_empty(b, j, 3)
-    world_r[:, 0] = rotmats[:, 0]
-    world_t[:, 0] = rest_joints[:, 0]
-    for js, ps in kinematic_levels(tuple(parents)):
-        pr = world_r[:, ps]
-        world_r[:, js] = pr @ rotmats[:, js]
-        world_t[:, js] = (pr @ rel[:, js, :, None])[..., 0] + world_t[:, ps]
+    if method == "auto":
+        method = "jump" if b * j <= JUMP_MAX_ELEMENTS else "levels"
+    rel = torch.cat([rest_joints[:, :1], rest_joints[:, 1:] - rest_joints[:, parents[1:]]], 1)
+    if method == "jump":
+        eye = torch.eye(3, dtype=rotmats.dtype, device=rotmats.device).expand(b, 1, 3, 3)
+        world_r = torch.cat([rotmats, eye], dim=1)
+        world_t = torch.cat([rel, rel.new_zeros(b, 1, 3)], dim=1)
+        for anc in _jump_plan(tuple(parents)):
+            idx = torch.tensor(anc, device=rotmats.device)
+            ar, at = world_r[:, idx], world_t[:, idx]
+            world_t = (ar @ world_t[..., None])[..., 0] + at
+            world_r = ar @ world_r
+        world_r, world_t = world_r[:, :j], world_t[:, :j]
+    elif method == "levels":
+        world_r = rotmats.new_empty(b, j, 3, 3)
+        world_t = rest_joints.new_empty(b, j, 3)
+        world_r[:, 0] = rotmats[:, 0]
+        world_t[:, 0] = rest_joints[:, 0]
+        for js, ps in kinematic_levels(tuple(parents)):
+            pr = world_r[:, ps]
+            world_r[:, js] = pr @ rotmats[:, js]
+            world_t[:, js] = (pr @ rel[:, js, :, None])[..., 0] + world_t[:, ps]
+    else:
+        raise ValueError(f"method must be 'auto', 'jump' or 'levels', not {method!r}")
     # the transform acting on rest-pose coordinates: x -> R_w x + (t_w - R_w j_rest)
     offset = world_t - (world_r @ rest_joints[..., None])[..., 0]
     top = torch.cat([world_r, offset[..., None]], dim=-1)

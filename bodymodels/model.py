@@ -11,7 +11,7 @@ from torch import nn
 
 from bodymodels.data import BodyModelData
 from bodymodels.layouts import get_layout
-from bodymodels.lbs import lbs
+from bodymodels.lbs import forward_kinematics, lbs, pose_features
 from bodymodels.rotations import to_rotation_matrix
 
 __all__ = ["BodyModel", "BodyModelOutput"]
@@ -82,15 +82,47 @@ class BodyModel(nn.Module):
             buf(f"kp_{lay}_jw", jw)
             vw_t = torch.as_tensor(np.asarray(vw), dtype=dtype)
             self.register_buffer(f"kp_{lay}_vw", vw_t, persistent=False)
-            vids = np.flatnonzero(np.abs(np.asarray(vw)).sum(0) > 0)
-            self.register_buffer(f"kp_{lay}_vids", torch.as_tensor(vids), persistent=False)
-            buf(f"kp_{lay}_vwsub", np.asarray(vw)[:, vids])
-            # the rows of the vertex arrays those keypoints need, for the fast path
-            buf(f"kp_{lay}_tpl", np.asarray(data.v_template)[vids])
-            buf(f"kp_{lay}_sdirs", np.asarray(data.shapedirs)[vids])
-            buf(f"kp_{lay}_w", np.asarray(data.weights)[vids])
-            if data.posedirs is not None:
-                buf(f"kp_{lay}_pdirs", np.asarray(data.posedirs)[vids])
+            self._register_keypoint_pairs(lay, np.asarray(vw, dtype=np.float64), data)
+
+    def _register_keypoint_pairs(self, lay: str, vw: np.ndarray, data: BodyModelData) -> None:
+        """Precompute the fast keypoint path of one layout ("keypoint-space skinning").
+
+        A surface keypoint ``k = Σ_v w_kv x'_v`` of skinned vertices
+        ``x'_v = Σ_j W_vj (R_j x_v + o_j)`` is ``Σ_j R_j M_kj + A_kj o_j`` with
+        ``A_kj = Σ_v w_kv W_vj`` and ``M_kj = Σ_v w_kv W_vj x_v``, and ``M_kj`` is linear in the
+        betas (and in the pose features when the model has pose correctives). Only the (k, j)
+        pairs with ``A_kj != 0`` are kept, so a keypoint costs a few 3x3 products instead of
+        skinning its vertices. Exact: no approximation beyond floating point.
+        """
+        dtype = self.v_template.dtype
+        w = np.asarray(data.weights, dtype=np.float64)  # (V,J)
+        vids = np.flatnonzero(np.abs(vw).sum(0) > 0)
+        wk = vw[:, vids]  # (K,V')
+        ws = w[vids]  # (V',J)
+        a = wk @ ws  # (K,J)
+        touched = (np.abs(wk)[:, :, None] * (np.abs(ws)[None] > 0)).sum(1) > 0  # (K,J)
+        kk, jj = np.nonzero(touched)
+        coef = wk[kk] * ws[:, jj].T  # (P,V'): w_kv W_vj per pair
+        tpl = np.asarray(data.v_template, dtype=np.float64)[vids]
+        sdirs = np.asarray(data.shapedirs, dtype=np.float64)[vids]
+
+        def buf(name: str, arr: np.ndarray, dt=dtype) -> None:
+            self.register_buffer(
+                f"kp_{lay}_{name}", torch.as_tensor(arr, dtype=dt), persistent=False
+            )
+
+        buf("pk", kk, torch.long)
+        buf("pj", jj, torch.long)
+        buf("pa", a[kk, jj])
+        buf("pm0", coef @ tpl)  # (P,3)
+        buf("pmdirs", np.einsum("pv,vcs->pcs", coef, sdirs))  # (P,3,S)
+        if data.posedirs is not None:
+            pdirs = np.asarray(data.posedirs, dtype=np.float64)[vids]
+            buf("pmpose", np.einsum("pv,vcq->pcq", coef, pdirs))  # (P,3,9(J-1))
+        scatter = np.zeros((vw.shape[0], len(kk)))
+        scatter[kk, np.arange(len(kk))] = 1.0
+        buf("pscatter", scatter)  # (K,P)
+        buf("rowsum", vw.sum(1))  # (K,) weight of the vertex part (translation)
 
     # ------------------------------------------------------------------ properties
     @property
@@ -205,25 +237,21 @@ class BodyModel(nn.Module):
             keypoints (B,K,3) and joints (B,J,3), identical to the full forward's.
         """
         jw, _ = self._kp_buffers(layout)
-        sub = {n: getattr(self, f"kp_{layout}_{n}", None) for n in ("tpl", "sdirs", "w", "pdirs")}
+        get = lambda n: getattr(self, f"kp_{layout}_{n}", None)  # noqa: E731
         betas, rotmats, transl = self._inputs(betas, pose, transl)
         rest_joints = self.rest_joints(betas)
-        verts, joints = lbs(
-            betas,
-            rotmats,
-            sub["tpl"],
-            sub["sdirs"],
-            None,
-            sub["w"],
-            self.parents,
-            sub["pdirs"],
-            rest_joints,
-        )
-        if transl is not None:
-            verts = verts + transl[:, None]
-            joints = joints + transl[:, None]
+        joints, rel = forward_kinematics(rotmats, rest_joints, self.parents)
+        s = betas.shape[-1]
+        m = get("pm0") + torch.einsum("bs,pcs->bpc", betas, get("pmdirs")[..., :s])
+        if get("pmpose") is not None:
+            m = m + torch.einsum("bq,pcq->bpc", pose_features(rotmats), get("pmpose"))
+        t = rel[:, get("pj"), :3, :]  # (B,P,3,4)
+        contrib = (t[..., :3] @ m[..., None])[..., 0] + get("pa")[:, None] * t[..., 3]
         kp = torch.einsum("kj,bjc->bkc", jw, joints)
-        kp = kp + torch.einsum("kv,bvc->bkc", getattr(self, f"kp_{layout}_vwsub"), verts)
+        kp = kp + torch.einsum("kp,bpc->bkc", get("pscatter"), contrib)
+        if transl is not None:
+            joints = joints + transl[:, None]
+            kp = kp + (jw.sum(1) + get("rowsum"))[:, None] * transl[:, None]
         return kp, joints
 
     def regress_keypoints(

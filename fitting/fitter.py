@@ -281,10 +281,21 @@ class BodyFitter:
         names: tuple[str, ...],
         lr: float,
         iters: int,
-        kp_weight: torch.Tensor,
-        priors: bool,
+        kp_weight: torch.Tensor | None = None,
+        priors: bool = True,
         grid: CropGrid | None = None,
+        energy=None,
     ) -> ConvergenceTracker:
+        """Adam on the columns ``names`` of every active problem.
+
+        ``energy(st) -> (N,)`` overrides the default objective (:meth:`_energy` with
+        ``kp_weight``, ``priors`` and ``grid``).
+        """
+        if energy is None:
+
+            def energy(s: _State) -> torch.Tensor:
+                return self._energy(s, tg, kp_weight, priors=priors, grid=grid)[0]
+
         n = st.x.shape[0]
         st.x = st.x.detach().clone().requires_grad_(True)
         lrs = lr * st.column_mask(names).to(st.x.dtype)
@@ -297,7 +308,7 @@ class BodyFitter:
             if not active.any():
                 break
             opt.zero_grad()
-            e, _ = self._energy(st, tg, kp_weight, priors=priors, grid=grid)
+            e = energy(st)
             e = torch.where(active, e, torch.zeros_like(e))
             e.sum().backward()
             opt.step(active)
@@ -306,6 +317,31 @@ class BodyFitter:
         st.x = st.x.detach()
         st.adam = opt.state[0]
         return tracker
+
+    def _rigid_energy(self, st: _State, tg: dict, kp_weight: torch.Tensor):
+        """The keypoint term as a function of the root rotation and translation only.
+
+        With the body pose and shape fixed, the keypoints for root rotation ``R`` are
+        ``R (p - j0) + j0 + t``, ``p`` the keypoints with an identity root and ``j0`` the root
+        joint, so the rigid stage never re-runs the body model (exactly the same energy).
+        """
+        with torch.no_grad():
+            n = st.x.shape[0]
+            eye = torch.eye(3, dtype=st.x.dtype).expand(n, 1, 3, 3)
+            rot = torch.cat([eye, axis_angle_to_matrix(st.body_aa)], dim=1)
+            p, joints = self.model.keypoints(tg["layout"], st.betas, rot, None)
+            j0 = joints[:, :1]
+            local = p - j0
+        conf = tg["confidence"] * kp_weight
+
+        def energy(s: _State) -> torch.Tensor:
+            r = axis_angle_to_matrix(s.root_aa) @ s.root_hyp
+            kp3d = local @ r.transpose(1, 2) + j0 + s.transl()[:, None]
+            px, _ = project_perspective(kp3d, s.focal, tg["principal"])
+            e = keypoint_term(px, tg["keypoints"], conf, tg["scale"], self.config.gmof_sigma)
+            return self.config.weights.keypoints * e
+
+        return energy
 
     # ------------------------------------------------------------------ init
     def _closed_form_placement(self, st: _State, tg: dict, kp_weight: torch.Tensor) -> None:
@@ -446,8 +482,7 @@ class BodyFitter:
             ("root_aa", "txy", "log_tz"),
             cfg.lr_rigid,
             cfg.rigid_iterations,
-            kpw,
-            priors=False,
+            energy=self._rigid_energy(st, tg, kpw),
         )
         iters += tr.iterations
         tr = self._optimise(

@@ -1,6 +1,7 @@
 """LBS/FK: gradients in float64, and agreement with an independent slow reference."""
 
 import numpy as np
+import pytest
 import torch
 
 from bodymodels.lbs import blend_shapes, forward_kinematics, lbs, pose_features, regress_joints
@@ -80,19 +81,53 @@ def test_lbs_gradcheck_float64():
     assert torch.autograd.gradcheck(f, (betas, aa, tpl))
 
 
-def test_fk_gradcheck_and_zero_pose():
+@pytest.mark.parametrize("method", ["levels", "jump"])
+def test_fk_gradcheck_and_zero_pose(method):
     parents = [-1, 0, 1, 1, 3]
     rest = torch.randn(1, 5, 3, dtype=torch.float64, requires_grad=True)
     aa = torch.randn(1, 5, 3, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(
-        lambda a, r: forward_kinematics(axis_angle_to_matrix(a), r, parents), (aa, rest)
+        lambda a, r: forward_kinematics(axis_angle_to_matrix(a), r, parents, method), (aa, rest)
     )
     joints, rel = forward_kinematics(
-        torch.eye(3, dtype=torch.float64).expand(1, 5, 3, 3), rest, parents
+        torch.eye(3, dtype=torch.float64).expand(1, 5, 3, 3), rest, parents, method
     )
     assert torch.allclose(joints, rest) and torch.allclose(
         rel, torch.eye(4, dtype=torch.float64).expand(1, 5, 4, 4)
     )
+
+
+def _fk_reference(rot, rest, parents):
+    """Joint-by-joint 4x4 chain products (independent of both implementations)."""
+    b, j = rest.shape[:2]
+    g = [None] * j
+    for k in range(j):
+        local = torch.eye(4, dtype=rot.dtype).repeat(b, 1, 1)
+        local[:, :3, :3] = rot[:, k]
+        local[:, :3, 3] = rest[:, k] - (rest[:, parents[k]] if parents[k] >= 0 else 0)
+        g[k] = local if parents[k] < 0 else g[parents[k]] @ local
+    return torch.stack([m[:, :3, 3] for m in g], 1)
+
+
+@pytest.mark.parametrize("depth_tree", ["chain", "branchy"])
+def test_fk_jump_equals_levels_and_reference(depth_tree):
+    rng = torch.Generator().manual_seed(1)
+    if depth_tree == "chain":  # depth 12: 4 jumping steps must reach the root exactly
+        parents = [-1] + list(range(12))
+    else:
+        parents = [-1, 0, 1, 2, 0, 4, 5, 6, 7, 2, 9, 0, 11, 11, 13, 14, 15, 16, 17]
+    j = len(parents)
+    rot = axis_angle_to_matrix(torch.randn(3, j, 3, generator=rng, dtype=torch.float64))
+    rest = torch.randn(3, j, 3, generator=rng, dtype=torch.float64)
+    ref = _fk_reference(rot, rest, parents)
+    for method in ("levels", "jump", "auto"):
+        joints, rel = forward_kinematics(rot, rest, parents, method)
+        assert torch.allclose(joints, ref, atol=1e-12), method
+        # rel maps each rest joint to its posed position
+        mapped = (rel[..., :3, :3] @ rest[..., None])[..., 0] + rel[..., :3, 3]
+        assert torch.allclose(mapped, ref, atol=1e-12), method
+    with pytest.raises(ValueError, match="method"):
+        forward_kinematics(rot, rest, parents, "fast")
 
 
 def test_helpers_shapes_and_sparse_regressor():

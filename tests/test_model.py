@@ -90,3 +90,45 @@ def test_frame_rotation_composes_into_root():
     root = a.joints[0, 0]
     expect = (a.vertices[0] - root) @ torch.tensor(rz).T + root
     assert torch.allclose(b.vertices[0], expect, atol=1e-12)
+
+
+@pytest.mark.parametrize("posedirs", [True, False])
+def test_fast_keypoints_match_full_forward_dense_regressor(posedirs):
+    """Keypoint-space skinning equals regressing the skinned mesh, values and gradients,
+    with dense vertex weights, pose correctives, truncated betas and translation."""
+    rng = np.random.default_rng(3)
+    data = make_tiny_model(posedirs=posedirs)
+    v, j = data.v_template.shape[0], len(data.parents)
+    jw = rng.normal(size=(17, j)) * 0.3
+    vw = rng.normal(size=(17, v)) * (rng.random((17, v)) < 0.5)
+    data.keypoint_regressors = {"coco17": (jw, vw)}
+    data.validate()
+    m = BodyModel(data, dtype=torch.float64)
+    betas = torch.randn(3, 2, dtype=torch.float64, requires_grad=True)  # fewer than S
+    pose = torch.randn(3, j, 3, dtype=torch.float64, requires_grad=True)
+    tr = torch.randn(3, 3, dtype=torch.float64, requires_grad=True)
+    fast, joints = m.keypoints("coco17", betas, pose, tr)
+    full = m(betas, pose, tr)
+    ref = full.keypoints("coco17")
+    assert torch.allclose(fast, ref, atol=1e-12)
+    assert torch.allclose(joints, full.joints, atol=1e-12)
+    w = torch.randn_like(ref)
+    g_fast = torch.autograd.grad((fast * w).sum(), (betas, pose, tr))
+    g_ref = torch.autograd.grad((ref * w).sum(), (betas, pose, tr))
+    for a, b in zip(g_fast, g_ref, strict=True):
+        assert torch.allclose(a, b, atol=1e-10)
+
+
+@pytest.mark.parametrize("spec", ["builtin_human", "builtin_quadruped"])
+def test_fast_keypoints_match_full_forward_builtin(spec):
+    from bodymodels import load_model
+
+    m = BodyModel(load_model(spec), dtype=torch.float64)
+    g = torch.Generator().manual_seed(0)
+    betas = torch.randn(2, m.num_betas, generator=g, dtype=torch.float64)
+    pose = torch.randn(2, m.num_joints, 3, generator=g, dtype=torch.float64) * 0.3
+    tr = torch.randn(2, 3, generator=g, dtype=torch.float64)
+    full = m(betas, pose, tr)
+    for layout in m.layouts:
+        fast, _ = m.keypoints(layout, betas, pose, tr)
+        assert torch.allclose(fast, full.keypoints(layout), atol=1e-10), layout
