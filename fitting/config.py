@@ -90,6 +90,13 @@ class FitConfig:
     optimise_focal: bool = field(
         default=False, metadata={"help": "also optimise the focal length (silhouette stage)"}
     )
+    part_hypotheses: bool = field(
+        default=True,
+        metadata={
+            "help": "before the silhouette stage, try raised/lowered/sideways tails and "
+            "drooping/erect ears and keep what matches the mask best (models with a tail/ears)"
+        },
+    )
     silhouette_resolution: int = field(
         default=128, metadata={"help": "longer side in pixels of the silhouette crop grid"}
     )

@@ -31,6 +31,7 @@ from fitting.camera import BODY_TO_CAMERA, project_perspective
 from fitting.config import FitConfig
 from fitting.objective import keypoint_term, pose_l2, torso_weights
 from fitting.optim import BatchedAdam, ConvergenceTracker
+from fitting.parts import part_moves
 from fitting.problem import BodyParams, FitQuality, Observations
 from fitting.silhouette import CropGrid, hard_iou, make_crop_grid, silhouette_term
 
@@ -199,6 +200,7 @@ class BodyFitter:
         self.shape_prior = shape_prior
         self.joint_limits = joint_limits
         self.dtype = model.v_template.dtype
+        self._parts = part_moves(model)
 
     # ------------------------------------------------------------------ priors
     def _shape_energy(
@@ -317,6 +319,32 @@ class BodyFitter:
         st.x = st.x.detach()
         st.adam = opt.state[0]
         return tracker
+
+    def _choose_part_moves(self, st: _State, tg: dict, grid: CropGrid) -> None:
+        """Try the discrete tail/ear alternatives of :mod:`fitting.parts`, part by part: each
+        problem takes the move that lowers its full objective (silhouette included) the most,
+        if any does. Scoring only, no optimisation: one batched evaluation per part."""
+        ones = torch.ones_like(tg["confidence"])
+        for part in self._parts:
+            n, m = st.x.shape[0], part.rotations.shape[0]
+            with torch.no_grad():
+                e0, _ = self._energy(st, tg, ones, priors=True, grid=grid)
+                rep = torch.arange(n).repeat_interleave(m)
+                cand = st.index(rep)
+                rot = part.apply(cand.rotations(), torch.arange(m).repeat(n))
+                cand.set("body_aa", matrix_to_axis_angle(rot[:, 1:]))
+                ctg = {
+                    k: (v[rep] if torch.is_tensor(v) and v.dim() > 0 and v.shape[0] == n else v)
+                    for k, v in tg.items()
+                }
+                e, _ = self._energy(cand, ctg, ones[rep], priors=True, grid=grid.index(rep))
+                e = e.reshape(n, m)
+                best = e.argmin(-1)
+                better = e.gather(1, best[:, None])[:, 0] < e0
+            if better.any():
+                idx = torch.nonzero(better).flatten()
+                st.assign(idx, cand.index(idx * m + best[idx]))
+                log.debug("%s moves taken by %d of %d instances", part.name, len(idx), n)
 
     def _rigid_energy(self, st: _State, tg: dict, kp_weight: torch.Tensor):
         """The keypoint term as a function of the root rotation and translation only.
@@ -533,15 +561,21 @@ class BodyFitter:
                 cfg.silhouette_resolution,
                 dt,
             )
+
+            def stg_of(idx):
+                return {
+                    k: (v[idx] if torch.is_tensor(v) and v.dim() > 0 and v.shape[0] == nb else v)
+                    for k, v in tg.items()
+                }
+
             sub = st.index(sidx)
             sub.reset_moments()
-            stg = {
-                k: (v[sidx] if torch.is_tensor(v) and v.dim() > 0 and v.shape[0] == nb else v)
-                for k, v in tg.items()
-            }
+            stg = stg_of(sidx)
             names_sil = ("root_aa", "body_aa", "betas", "txy", "log_tz")
             if cfg.optimise_focal:
                 names_sil = names_sil + ("log_f",)
+            if cfg.part_hypotheses and self._parts:
+                self._choose_part_moves(sub, stg, grid)
             tr = self._optimise(
                 sub,
                 stg,

@@ -72,6 +72,7 @@ def make_synthetic(
     max_pitch_deg: float = 20.0,
     yaw: torch.Tensor | None = None,
     limits=None,
+    body_pose: torch.Tensor | None = None,
 ) -> SyntheticBatch:
     """Random bodies seen by a perspective camera.
 
@@ -89,6 +90,9 @@ def make_synthetic(
         betas: (B,S) shapes to use (default N(0, I)).
         max_pitch_deg: camera elevation drawn uniformly in ±this.
         yaw: optional (B,) body yaw about the vertical, radians (default uniform in 360°).
+        body_pose: optional (B,J-1,3) local axis-angle pose of the non-root joints, radians,
+            used instead of a random one (the random draws still happen, so the other random
+            quantities do not change).
         limits: optional joint-limit prior; sampled poses are clamped into its ranges.
     """
     gen = torch.Generator().manual_seed(seed)
@@ -110,6 +114,8 @@ def make_synthetic(
     )
     root = r_pitch @ r_yaw @ BODY_TO_CAMERA.double()
     body = random_pose(model, batch, pose_scale, gen, limits)
+    if body_pose is not None:
+        body = torch.as_tensor(body_pose, dtype=torch.float64).reshape(batch, -1, 3)
     pose = torch.cat([matrix_to_axis_angle(root)[:, None], body], 1)
     with torch.no_grad():
         out = model(betas.to(dt), pose.to(dt))
