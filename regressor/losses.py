@@ -43,6 +43,11 @@ __all__ = ["LossConfig", "DeMRLoss", "MIMIC_LAYOUTS", "project_branch"]
 MIMIC_LAYOUTS = {"human": "coco17", "quadruped": "stanford_extra24"}
 
 
+#: Largest |normalised crop coordinate| of a quadruped vertex for the silhouette term (the
+#: crop spans [-1, 1]).
+_MAX_NDC = 4.0
+
+
 @dataclass
 class LossConfig:
     """Loss weights (defaults: the paper's supplement) and options."""
@@ -182,6 +187,14 @@ class DeMRLoss(torch.nn.Module):
         idx = torch.nonzero(sel).squeeze(1)
         s, tr = br.cam[idx, 0], br.cam[idx, 1:]
         ndc = project_weak_perspective(out_a.vertices[idx], s, tr)
+        # a degenerate camera (non-positive or runaway scale, body far outside the crop) gets
+        # no silhouette term: it carries no useful gradient, and a mesh many crops wide makes
+        # every outline edge span the whole mask, which is very slow to rasterise
+        sane = (s > 0) & torch.isfinite(ndc).all(-1).all(-1)
+        sane &= ndc.detach().abs().amax((-1, -2)) < _MAX_NDC
+        if not bool(sane.any()):
+            return br.cam.new_zeros(())
+        idx, ndc = idx[sane], ndc[sane]
         px = (ndc + 1.0) * (m / 2.0)
         soft = soft_silhouette(px, self.animal.faces, (m, m), sigma=self.cfg.silhouette_sigma)
         loss = silhouette_iou_loss(soft, batch["mask"][idx])

@@ -172,6 +172,25 @@ def test_loss_terms_follow_switches(models, batch):
     assert comp3["full_h"] == pytest.approx(0.0, abs=1e-10)
 
 
+def test_silhouette_term_skips_degenerate_cameras(models, batch):
+    """A runaway or negative animal camera gets no silhouette term (instead of a very slow
+    rasterisation of a mesh many crops wide); sane cameras keep theirs."""
+    import dataclasses
+
+    h, a = models
+    net = DeMRNet(tiny_cfg(), h, a).eval()
+    pred = net(batch["image"])
+    loss = build_loss(apply_ablation(TrainConfig(model=tiny_cfg())), h, a)
+    _, comp = loss(pred, batch)
+    assert comp["sil"] > 0
+    for bad in (-1.0, 1e4):
+        cam = pred.animal.cam.detach().clone()
+        cam[:, 0] = bad
+        broken = dataclasses.replace(pred, animal=dataclasses.replace(pred.animal, cam=cam))
+        _, comp_bad = loss(broken, batch)
+        assert comp_bad["sil"] == 0.0
+
+
 def test_checkpoint_round_trip(models, tmp_path):
     h, a = models
     cfg = TrainConfig(model=tiny_cfg())
