@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-__all__ = ["Observations", "BodyParams", "FitQuality"]
+__all__ = ["Observations", "BodyParams", "FitQuality", "Initialisation"]
 
 
 @dataclass
@@ -96,6 +96,31 @@ class BodyParams:
             self.transl.to(device),
             self.focal.to(device),
         )
+
+
+@dataclass
+class Initialisation:
+    """A learned initialiser's output for ``B`` instances.
+
+    Attributes:
+        params: (B rows) start parameters in the camera frame.
+        families: per instance the predicted family (e.g. ``"dog"``) or None when the
+            initialiser has no opinion; used for the class-selective shape prior of instances
+            whose annotation gives no family.
+        family_probs: per instance the probability of ``families[i]`` (NaN when None).
+    """
+
+    params: BodyParams
+    families: list[str | None]
+    family_probs: list[float]
+
+    def __post_init__(self) -> None:
+        b = self.params.betas.shape[0]
+        if len(self.families) != b or len(self.family_probs) != b:
+            raise ValueError(
+                f"{len(self.families)} families and {len(self.family_probs)} probabilities "
+                f"for {b} instances"
+            )
 
 
 @dataclass

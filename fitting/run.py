@@ -33,7 +33,7 @@ from fitting.defaults import default_priors
 from fitting.metrics import pck
 from fitting.overlay import draw_overlay
 from fitting.pipeline import DeMRFitter, PipelineOutput
-from fitting.problem import BodyParams, Observations
+from fitting.problem import BodyParams, Initialisation, Observations
 from fitting.readers import AnnotationError, Instance, read_annotations
 from fitting.render import coverage_mask
 from fitting.report import write_reports
@@ -153,8 +153,9 @@ def _failed(inst_id: str, image: str, cls: str | None, reason: str) -> dict:
     }
 
 
-#: ``init_fn(instances, body_class) -> BodyParams`` (camera frame, one row per instance) or None
-Initializer = Callable[[list[Instance], str], "BodyParams | None"]
+#: ``init_fn(instances, body_class) -> BodyParams | Initialisation | None``: start parameters
+#: (camera frame, one row per instance), optionally with predicted families
+Initializer = Callable[[list[Instance], str], "BodyParams | Initialisation | None"]
 
 
 class FitJob:
@@ -217,22 +218,37 @@ class FitJob:
                 records[i] = _failed(inst.id, str(inst.image_path), inst.family or cls, str(exc))
         if keep:
             sub = [insts[i] for i, _ in keep]
-            obs = self.observations(sub, [hw for _, hw in keep], [masks[i] for i, _ in keep])
             init = self.initializer(sub, cls) if self.initializer is not None else None
+            families = None
+            if isinstance(init, Initialisation):
+                families, init = init.families, init.params
+            obs = self.observations(
+                sub, [hw for _, hw in keep], [masks[i] for i, _ in keep], families
+            )
             result = self.fitter.fit(obs, cls, init=init, mimic=self.cfg.mimic)
             for k, (i, _hw) in enumerate(keep):
                 records[i] = self._write_instance(
                     insts[i], k, obs, result, images.get(i), masks[i], model
                 )
+                inst_i = insts[i]
+                if families is not None and families[k] and (
+                    not inst_i.family or inst_i.family_assumed
+                ):
+                    records[i]["predicted_family"] = families[k]
         return [records[i] for i in range(len(insts))]
 
-    def observations(self, insts: list[Instance], sizes, masks) -> Observations:
+    def observations(
+        self, insts: list[Instance], sizes, masks, predicted: list[str | None] | None = None
+    ) -> Observations:
         """Fitter input for instances of one class and layout.
 
         Args:
             insts: the instances.
             sizes: their image sizes (H, W).
             masks: per instance an (H,W) bool mask or None.
+            predicted: optional predicted family per instance (a learned initialiser's
+                classifier), used where the annotation gives none; a family the shape prior
+                does not know, like an unknown one, leaves the prior's best-fitting class.
         """
         layout = insts[0].layout
         hold = resolve_holdout(self.cfg.holdout, layout)
@@ -255,9 +271,12 @@ class FitJob:
         prior = self.priors[insts[0].body_class][0]
         if prior is not None:
             idx = []
-            for x in insts:
+            for k, x in enumerate(insts):
+                fam = x.family
+                if predicted is not None and predicted[k] and (not fam or x.family_assumed):
+                    fam = predicted[k]
                 try:
-                    idx.append(prior.class_index(x.family) if x.family else -1)
+                    idx.append(prior.class_index(fam) if fam else -1)
                 except (KeyError, ValueError):
                     idx.append(-1)
             cls_idx = torch.tensor(idx)

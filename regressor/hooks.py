@@ -13,7 +13,7 @@ from pathlib import Path
 
 import torch
 
-from fitting.problem import BodyParams
+from fitting.problem import BodyParams, Initialisation
 
 __all__ = ["FitInitializer", "PseudoLabelInitializer", "shipped_initializer"]
 
@@ -38,26 +38,46 @@ class _Lazy:
         return self._reg.predict(instances)
 
 
-class FitInitializer(_Lazy):
-    """``init_fn(instances, body_class) -> BodyParams`` (one row per instance) for
-    :func:`fitting.run.run_fit`."""
+def _family(pred) -> tuple[str | None, float]:
+    """The predicted animal family of a prediction (None for a human class)."""
+    from regressor.model import is_human_class
 
-    def __call__(self, instances, body_class: str) -> BodyParams:
-        preds = [p.params_for(body_class) for p in self._predict(instances)]
-        return BodyParams(
-            *(
-                torch.cat([getattr(p, f) for p in preds])
-                for f in ("betas", "pose", "transl", "focal")
-            )
+    if is_human_class(pred.class_name):
+        return None, float("nan")
+    return pred.class_name, float(pred.class_probs.max())
+
+
+class FitInitializer(_Lazy):
+    """``init_fn(instances, body_class) -> Initialisation`` (one row per instance, with the
+    classifier's family) for :func:`fitting.run.run_fit`."""
+
+    def __call__(self, instances, body_class: str) -> Initialisation:
+        preds = self._predict(instances)
+        params = [p.params_for(body_class) for p in preds]
+        fams = [_family(p) for p in preds]
+        return Initialisation(
+            BodyParams(
+                *(
+                    torch.cat([getattr(p, f) for p in params])
+                    for f in ("betas", "pose", "transl", "focal")
+                )
+            ),
+            [f for f, _ in fams],
+            [q for _, q in fams],
         )
 
 
 class PseudoLabelInitializer(_Lazy):
-    """``init_fn(instances) -> [BodyParams, ...]`` for :func:`fitting.pseudolabel.pseudo_label`."""
+    """``init_fn(instances) -> [Initialisation, ...]`` (one row each) for
+    :func:`fitting.pseudolabel.pseudo_label`."""
 
-    def __call__(self, instances) -> list[BodyParams]:
+    def __call__(self, instances) -> list[Initialisation]:
         preds = self._predict(instances)
-        return [p.params_for(inst.body_class) for p, inst in zip(preds, instances, strict=True)]
+        out = []
+        for p, inst in zip(preds, instances, strict=True):
+            fam, q = _family(p)
+            out.append(Initialisation(p.params_for(inst.body_class), [fam], [q]))
+        return out
 
 
 def shipped_initializer(

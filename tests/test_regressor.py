@@ -465,10 +465,13 @@ def test_initializer_hooks_are_picklable_and_batch_rows(tmp_path):
     ann = Path(__file__).resolve().parents[1] / "examples" / "annotations.json"
     insts = [i for i in read_annotations(ann) if i.body_class == "quadruped"]
     fit_init = pickle.loads(pickle.dumps(FitInitializer()))
-    p = fit_init(insts, "quadruped")
+    res = fit_init(insts, "quadruped")
+    p = res.params
+    assert len(res.families) == len(insts) and len(res.family_probs) == len(insts)
+    assert all(f is None or f in ("dog", "horse", "cow") for f in res.families)
     assert p.betas.shape[0] == p.pose.shape[0] == p.transl.shape[0] == len(insts)
     assert p.pose.shape[1:] == (35, 3) and (p.transl[:, 2] > 0).all()
-    fit_init(insts, "human")  # the network is loaded once and reused
+    assert fit_init(insts, "human").params.pose.shape[1:] == (24, 3)  # loaded once, reused
     assert pickle.loads(pickle.dumps(fit_init))._reg is None  # the network is not pickled
     pl = PseudoLabelInitializer()(insts)
-    assert len(pl) == len(insts) and pl[0].pose.shape[-2:] == (35, 3)
+    assert len(pl) == len(insts) and pl[0].params.pose.shape[-2:] == (35, 3)

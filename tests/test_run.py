@@ -172,3 +172,61 @@ def test_stanford_extra_sample_with_holdout(tmp_path):
     assert len(ok) == 12 and all(r["class"] == "dog" for r in ok)
     assert np.nanmean([r["metrics"]["iou"] for r in ok]) > 0.55  # fast settings; see bench
     assert all("holdout_pck@0.15" in r["metrics"] for r in ok)
+
+
+def test_initialiser_family_fills_unknown_classes(tmp_path):
+    """Class from the annotation when known, else the initialiser's prediction: an animal
+    annotated without species gets the predicted family's shape prior, and the record says so;
+    an annotated species is never overridden."""
+    from pathlib import Path
+
+    import torch
+
+    from fitting.problem import BodyParams, Initialisation
+
+    src = Path(__file__).resolve().parents[1] / "examples"
+    data = json.loads((src / "annotations.json").read_text())
+    for img in data:
+        img["image"] = str(src / img["image"])
+        for inst in img["instances"]:
+            if inst["id"] == "horse":
+                inst["class"] = "animal"  # species unknown
+    ann = tmp_path / "ann.json"
+    ann.write_text(json.dumps(data))
+    seen = {}
+
+    def init(instances, body_class):
+        n = len(instances)
+        model = BodyModel(load_model(f"builtin_{body_class}"))
+        pose = torch.zeros(n, model.num_joints, 3, dtype=torch.float64)
+        pose[:, 0, 0] = np.pi  # upright, facing the camera
+        params = BodyParams(
+            torch.zeros(n, model.num_betas, dtype=torch.float64),
+            pose,
+            torch.tensor([[0.0, 0.0, 5.0]] * n, dtype=torch.float64),
+            torch.full((n,), 500.0, dtype=torch.float64),
+        )
+        fams = ["cow" if body_class == "quadruped" else None] * n
+        seen.setdefault(body_class, []).extend(i.id for i in instances)
+        return Initialisation(params, fams, [0.9] * n)
+
+    s = run_fit(ann, tmp_path / "out", cfg=fast_cfg(mimic=False), progress=False, initializer=init)
+    by_id = {r["id"]: r for r in s.records}
+    assert all(r["status"] == "ok" for r in s.records)
+    assert by_id["horse"]["predicted_family"] == "cow"
+    assert "predicted_family" not in by_id["dog"] and "predicted_family" not in by_id["cow"]
+    assert sorted(seen["quadruped"]) == ["cow", "dog", "horse"]
+    # the shape prior's class: prediction only where the species was assumed
+    from fitting.readers import read_annotations
+    from fitting.run import FitJob
+
+    job = FitJob(fast_cfg(), tmp_path / "job", {"quadruped"})
+    prior = job.priors["quadruped"][0]
+    insts = {i.id: i for i in read_annotations(ann)}
+    horse, cow = insts["horse"], insts["cow"]
+    assert horse.family_assumed and not cow.family_assumed
+    sizes = [(240, 320), (240, 320)]
+    obs = job.observations([horse, cow], sizes, [None, None], ["cow", "horse"])
+    assert obs.class_index.tolist() == [prior.class_index("cow"), prior.class_index("cow")]
+    obs = job.observations([horse, cow], sizes, [None, None])
+    assert obs.class_index.tolist() == [prior.class_index("dog"), prior.class_index("cow")]

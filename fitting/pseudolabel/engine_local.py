@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from fitting.camera import project_perspective
-from fitting.problem import BodyParams
+from fitting.problem import BodyParams, Initialisation
 from fitting.pseudolabel.config import PseudoLabelConfig
 from fitting.readers import AnnotationError, Instance
 from fitting.run import FitJob, RunConfig
@@ -35,9 +35,19 @@ __all__ = ["InitFn", "LabelJob", "LocalEngine"]
 
 log = logging.getLogger(__name__)
 
-#: ``init_fn(instances) -> list[BodyParams | None]``: per instance a batch-1 (or unbatched)
-#: :class:`~fitting.problem.BodyParams` in the fitter's camera frame, or None (no start).
-InitFn = Callable[[list[Instance]], list[BodyParams | None]]
+#: ``init_fn(instances) -> list[BodyParams | Initialisation | None]``: per instance a batch-1
+#: (or unbatched) :class:`~fitting.problem.BodyParams` in the fitter's camera frame, optionally
+#: wrapped in a one-row :class:`~fitting.problem.Initialisation` with the predicted family, or
+#: None (no start).
+InitFn = Callable[[list[Instance]], list["BodyParams | Initialisation | None"]]
+
+
+def _params(init):
+    return init.params if isinstance(init, Initialisation) else init
+
+
+def _family(init) -> str | None:
+    return init.families[0] if isinstance(init, Initialisation) else None
 
 
 def _run_config(cfg: PseudoLabelConfig) -> RunConfig:
@@ -106,10 +116,12 @@ class LabelJob(FitJob):
                 continue
             sub = [keep[k] for k in sel]
             sub_insts = [insts[i] for i, _ in sub]
-            obs = self.observations(sub_insts, [hw for _, hw in sub], [masks[i] for i, _ in sub])
+            fams = [_family(inits[k]) for k in sel]
+            obs = self.observations(sub_insts, [hw for _, hw in sub], [masks[i] for i, _ in sub],
+                                    fams)
             init = None
             if with_init:
-                ps = [_as_batch1(inits[k]) for k in sel]
+                ps = [_as_batch1(_params(inits[k])) for k in sel]
                 init = BodyParams(*(torch.cat([getattr(p, f) for p in ps])
                                     for f in ("betas", "pose", "transl", "focal")))
             res = self.fitter.fit(obs, cls, init=init, mimic=False)

@@ -71,10 +71,12 @@ def normalise_name(name: str) -> str:
 
 @dataclass(frozen=True)
 class ClassLabel:
-    """``body_class`` (``"human"``/``"quadruped"``) and ``family`` (None for humans)."""
+    """``body_class`` (``"human"``/``"quadruped"``) and ``family`` (None for humans);
+    ``assumed`` marks a fallback family (the annotation named no known species)."""
 
     body_class: str
     family: str | None = None
+    assumed: bool = False
 
 
 HUMAN = ClassLabel("human", None)
@@ -126,7 +128,7 @@ class ClassResolver:
         if normalise_name(name) == "quadruped":
             if self.default_family is None:
                 raise ValueError("class_override='quadruped' needs a default_family")
-            return ClassLabel("quadruped", self.default_family)
+            return ClassLabel("quadruped", self.default_family, assumed=True)
         label = self.lookup(name)
         if label is None:
             raise ValueError(
@@ -168,7 +170,7 @@ class ClassResolver:
                 shown,
                 self.default_family,
             )
-        return ClassLabel("quadruped", self.default_family)
+        return ClassLabel("quadruped", self.default_family, assumed=True)
 
     @staticmethod
     def check(label: ClassLabel, layout_class: str, name: str | None = None) -> ClassLabel:

@@ -216,6 +216,7 @@ def _annotation(
         confidence=conf,
         body_class=label.body_class,
         family=label.family,
+        family_assumed=label.assumed,
         source=src,
         image_size=size,
         bbox=bbox,

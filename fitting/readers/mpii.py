@@ -96,6 +96,7 @@ def parse_mpii(data: list, ctx: ReadContext) -> list[Instance]:
                     confidence=conf,
                     body_class=label.body_class,
                     family=label.family,
+                    family_assumed=label.assumed,
                     source=src,
                     image_size=None,
                     bbox=bbox_from_keypoints(kp, conf),

@@ -83,6 +83,7 @@ def parse_openpose(data: dict, ctx: ReadContext) -> list[Instance]:
                     confidence=conf,
                     body_class=label.body_class,
                     family=label.family,
+                    family_assumed=label.assumed,
                     source=src,
                     image_size=None,
                     bbox=bbox_from_keypoints(kp, conf),

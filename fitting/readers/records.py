@@ -67,6 +67,8 @@ class Instance:
             (COCO visibility 1); False where it does not say.
         notes: remarks made while reading (e.g. keypoints marked as outside the image).
         meta: format-specific extras (category, breed, annotation id, ``bbox_source``, ...).
+        family_assumed: True when ``family`` is the reader's fallback (the annotation named
+            no known species); a learned classifier's prediction may then replace it.
     """
 
     id: str
@@ -83,6 +85,7 @@ class Instance:
     occluded: np.ndarray | None = None
     notes: tuple[str, ...] = ()
     meta: Mapping[str, Any] = field(default_factory=dict)
+    family_assumed: bool = False
 
     def __post_init__(self) -> None:
         try:

@@ -176,6 +176,7 @@ def _instance(
         confidence=conf,
         body_class=label.body_class,
         family=label.family,
+        family_assumed=label.assumed,
         source=src,
         image_size=size,
         bbox=bbox,

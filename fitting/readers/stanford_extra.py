@@ -106,6 +106,7 @@ def parse_stanford_extra(data: list, ctx: ReadContext) -> list[Instance]:
                     confidence=conf,
                     body_class=label.body_class,
                     family=label.family,
+                    family_assumed=label.assumed,
                     source=src,
                     image_size=size,
                     bbox=bbox,
