@@ -125,6 +125,97 @@ def speed(spec: str, layout: str, cfg: FitConfig, lines: list[str]):
     lines.append(f"{spec} profile (keypoints+silhouette, 1 image):\n{table}")
 
 
+def _per_call(fn, reps: int = 20) -> float:
+    """Mean seconds per call of ``fn`` (after one warm-up call)."""
+    fn()
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        fn()
+    return (time.perf_counter() - t0) / reps
+
+
+def time_split(spec: str, layout: str, cfg: FitConfig, lines: list[str]) -> None:
+    """Where the time of a one-image keypoints+silhouette fit goes.
+
+    The fit runs once with every optimisation stage recorded (problem count, iterations, its
+    state at entry); each stage is then replayed piece by piece at the same sizes: the body
+    model (pose -> rotations -> keypoints or mesh, forward and backward), the renderer (soft
+    silhouette and negative IoU of the stage's mesh, forward and backward) and the optimiser
+    (one batched Adam step). "other" is the rest of the measured wall time: objective terms,
+    projection, priors, hypothesis bookkeeping and Python overhead.
+    """
+    from fitting.camera import project_perspective
+    from fitting.optim import BatchedAdam
+    from fitting.silhouette import silhouette_term
+
+    model = BodyModel(load_model(spec), torch.float32)
+    shape_prior, limits = default_priors(model)
+    fitter = BodyFitter(model, cfg, shape_prior, limits)
+    syn = make_synthetic(model, layout, 1, seed=8, masks=True, limits=limits)
+    stages: list[dict] = []
+    orig = BodyFitter._optimise
+
+    def recorded(self, st, tg, names, lr, iters, *a, **kw):
+        snap = st.index(torch.arange(st.x.shape[0]))
+        tr = orig(self, st, tg, names, lr, iters, *a, **kw)
+        grid = kw.get("grid", a[2] if len(a) > 2 else None)
+        rigid = kw.get("energy", a[3] if len(a) > 3 else None) is not None
+        stages.append(dict(st=snap, tg=tg, grid=grid, rigid=rigid, iters=int(tr.iterations.max())))
+        return tr
+
+    BodyFitter._optimise = recorded
+    try:
+        fitter.fit(syn.obs)  # warm-up
+        stages.clear()
+        t0 = time.perf_counter()
+        fitter.fit(syn.obs)
+        total = time.perf_counter() - t0
+    finally:
+        BodyFitter._optimise = orig
+    cost = {"body model": 0.0, "renderer": 0.0, "optimiser": 0.0}
+    for sg in stages:
+        st, tg, grid, it = sg["st"], sg["tg"], sg["grid"], sg["iters"]
+        x = st.x.clone().requires_grad_(True)
+        st.x = x
+
+        def body(st=st, tg=tg, grid=grid, x=x):
+            x.grad = None
+            if grid is None:
+                kp, _ = model.keypoints(tg["layout"], st.betas, st.rotations(), st.transl())
+                kp.sum().backward()
+            else:
+                model(st.betas, st.rotations(), st.transl()).vertices.sum().backward()
+
+        if not sg["rigid"]:  # the rigid stage never calls the body model per iteration
+            cost["body model"] += it * _per_call(body)
+        if grid is not None:
+            with torch.no_grad():
+                verts = model(st.betas, st.rotations(), st.transl()).vertices
+            verts = verts.detach().requires_grad_(True)
+
+            def render(verts=verts, st=st, tg=tg, grid=grid):
+                vpx, depth = project_perspective(verts, st.focal.detach(), tg["principal"])
+                e = silhouette_term(vpx, depth, model.faces, grid, cfg.silhouette_sigma)
+                e.sum().backward()
+
+            cost["renderer"] += it * _per_call(render)
+        x.grad = torch.randn_like(x)
+        opt = BatchedAdam([x], [cfg.lr_pose])
+        active = torch.ones(x.shape[0], dtype=torch.bool)
+        cost["optimiser"] += it * _per_call(lambda opt=opt, active=active: opt.step(active))
+    other = total - sum(cost.values())
+    parts = ", ".join(f"{k} {v:.3f} s ({v / total * 100:.0f}%)" for k, v in cost.items())
+    stage_desc = "; ".join(
+        f"{'rigid' if s['rigid'] else 'silhouette' if s['grid'] is not None else 'pose'}"
+        f" {s['st'].x.shape[0]}x{s['iters']}"
+        for s in stages
+    )
+    lines.append(
+        f"{spec} time split (keypoints+silhouette, 1 image, {total:.3f} s): {parts}, other "
+        f"{other:.3f} s ({other / total * 100:.0f}%); stages (problems x iterations): {stage_desc}"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--cases", type=int, default=100)
@@ -145,8 +236,10 @@ def main() -> None:
         recovery("builtin_quadruped", "stanford_extra24", cases, args.batch, cfg, lines)
         recovery("builtin_human", "coco17", cases, args.batch, cfg, lines)
     if not args.quick:
-        speed("builtin_quadruped", "stanford_extra24", cfg, lines)
-        speed("builtin_human", "coco17", cfg, lines)
+        specs = (("builtin_quadruped", "stanford_extra24"), ("builtin_human", "coco17"))
+        for spec, layout in specs:
+            speed(spec, layout, cfg, lines)
+            time_split(spec, layout, cfg, lines)
     text = "\n".join(lines)
     print(text)
     out = Path(__file__).parent / "results" / "fit.txt"

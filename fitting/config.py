@@ -67,7 +67,7 @@ class FitConfig:
         metadata={"help": "pose+shape iterations run on every hypothesis before choosing one"},
     )
     pose_iterations: int = field(
-        default=160, metadata={"help": "pose+shape iterations on the chosen hypothesis"}
+        default=100, metadata={"help": "pose+shape iterations on the chosen hypothesis"}
     )
     silhouette_iterations: int = field(
         default=100, metadata={"help": "pose+shape+silhouette iterations (when a mask is given)"}
