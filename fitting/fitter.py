@@ -173,9 +173,12 @@ class _State:
         self.adam = tuple(torch.zeros_like(self.x) for _ in range(3))
 
     def rotations(self) -> torch.Tensor:
-        root = axis_angle_to_matrix(self.root_aa) @ self.root_hyp
-        body = axis_angle_to_matrix(self.body_aa)
-        return torch.cat([root[:, None], body], dim=1)
+        """(N,J,3,3) local rotations, the root composed with its hypothesis (one Rodrigues
+        call: the root and body columns are adjacent)."""
+        n = self.x.shape[0]
+        start, stop = self.slices["root_aa"].start, self.slices["body_aa"].stop
+        rot = axis_angle_to_matrix(self.x[:, start:stop].reshape(n, -1, 3))
+        return torch.cat([rot[:, :1] @ self.root_hyp[:, None], rot[:, 1:]], dim=1)
 
     def transl(self) -> torch.Tensor:
         return torch.cat([self._get("txy"), self._get("log_tz").exp()], dim=-1)
@@ -410,8 +413,11 @@ class BodyFitter:
             CPU. The work runs on the model's device.
         """
         dev = self.model.v_template.device
+        args = (obs.to(dev), None if init is None else init.to(dev), keep_translation)
+        if dev.type == "cpu":  # the device context intercepts every torch call: skip it on CPU
+            return self._fit(*args).cpu()
         with torch.device(dev):
-            out = self._fit(obs.to(dev), None if init is None else init.to(dev), keep_translation)
+            out = self._fit(*args)
         return out.cpu()
 
     def _fit(self, obs: Observations, init: BodyParams | None, keep_translation: bool) -> FitOutput:
