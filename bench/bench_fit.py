@@ -223,6 +223,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="20 cases, no profile")
     ap.add_argument("--threads", type=int, default=1, help="torch threads (default: %(default)s)")
     ap.add_argument("--speed-only", action="store_true", help="skip the recovery part")
+    ap.add_argument("--recovery-only", action="store_true", help="skip the speed part")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     cfg = FitConfig()
@@ -235,7 +236,8 @@ def main() -> None:
     if not args.speed_only:
         recovery("builtin_quadruped", "stanford_extra24", cases, args.batch, cfg, lines)
         recovery("builtin_human", "coco17", cases, args.batch, cfg, lines)
-    if not args.quick:
+        recovery("builtin_human", "body25", cases, args.batch, cfg, lines)  # + feet and ears
+    if not (args.quick or args.recovery_only):
         specs = (("builtin_quadruped", "stanford_extra24"), ("builtin_human", "coco17"))
         for spec, layout in specs:
             speed(spec, layout, cfg, lines)

@@ -66,6 +66,20 @@ class FitConfig:
         default=40,
         metadata={"help": "pose+shape iterations run on every hypothesis before choosing one"},
     )
+    keep_hypotheses: int = field(
+        default=2,
+        metadata={
+            "help": "hypotheses per instance carried from the selection through the pose+shape "
+            "stage, the lowest final objective winning (quadrupeds)"
+        },
+    )
+    keep_hypotheses_human: int = field(
+        default=1,
+        metadata={
+            "help": "the same for humans: their keypoints leave depth ambiguities the objective "
+            "cannot rank, so finishing more hypotheses does not help them (bench/bench_fit.py)"
+        },
+    )
     pose_iterations: int = field(
         default=100, metadata={"help": "pose+shape iterations on the chosen hypothesis"}
     )

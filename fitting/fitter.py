@@ -530,11 +530,13 @@ class BodyFitter:
         )
         iters += tr.iterations
 
-        # --- choose one hypothesis per instance ------------------------------------------
+        # --- keep the best hypotheses, finish them, choose one per instance ---------------
         with torch.no_grad():
             e, _ = self._energy(st, tg, ones, priors=True)
-        best = e.reshape(nb, nh).argmin(-1)
-        pick = torch.arange(nb) * nh + best
+        human = self.model.body_class == "human"
+        keep = max(1, min(cfg.keep_hypotheses_human if human else cfg.keep_hypotheses, nh))
+        top = e.reshape(nb, nh).topk(keep, dim=-1, largest=False).indices  # (nb,keep)
+        pick = (torch.arange(nb)[:, None] * nh + top).flatten()
         st = st.index(pick)
         iters = iters[pick]
         tg = {
@@ -552,6 +554,16 @@ class BodyFitter:
         )
         iters += tr.iterations
         conv = tr.converged | (tr.iterations < cfg.pose_iterations)
+        with torch.no_grad():
+            e, _ = self._energy(st, tg, ones, priors=True)
+        second = e.reshape(nb, keep).argmin(-1)
+        best = top.gather(1, second[:, None])[:, 0]
+        pick = torch.arange(nb) * keep + second
+        st, iters, conv = st.index(pick), iters[pick], conv[pick]
+        tg = {
+            k: (v[pick] if torch.is_tensor(v) and v.dim() > 0 and v.shape[0] == nb * keep else v)
+            for k, v in tg.items()
+        }
 
         # --- silhouette ------------------------------------------------------------------
         has_mask = torch.tensor(
