@@ -125,3 +125,18 @@ def test_initialisation_competes_with_the_hypotheses(tiny):
         syn.obs, init, keep_translation=True
     )
     assert all(q.hypothesis == 0 for q in only.quality)
+
+
+def test_keeping_more_hypotheses_never_ends_higher(tiny):
+    """Problems are independent, so the hypothesis kept alone is also among the ones kept in
+    threes, on the same trajectory; choosing by the final objective can only lower it."""
+    syn = make_synthetic(tiny, "coco17", 4, seed=5, masks=False)
+    cfg1 = dataclasses.replace(FAST, keep_hypotheses=1, keep_hypotheses_human=1)
+    cfg3 = dataclasses.replace(FAST, keep_hypotheses=3, keep_hypotheses_human=3)
+    one = BodyFitter(tiny, cfg1).fit(syn.obs)
+    three = BodyFitter(tiny, cfg3).fit(syn.obs)
+    for q1, q3 in zip(one.quality, three.quality, strict=True):
+        assert q3.loss <= q1.loss + 1e-9
+        assert 0 <= q3.hypothesis < FAST.yaw_hypotheses
+    pairs = zip(one.quality, three.quality, strict=True)
+    assert any(q3.loss < q1.loss - 1e-6 for q1, q3 in pairs)
