@@ -28,7 +28,9 @@ SCRIPT = ROOT / "scripts" / "pseudo_label.py"
 FAST_ARGS = ["--quadruped-model", "builtin_quadruped", "--fit-yaw-hypotheses", "4",
              "--fit-rigid-iterations", "20", "--fit-select-iterations", "10",
              "--fit-pose-iterations", "30", "--fit-silhouette-iterations", "10",
-             "--fit-mimic-iterations", "0", "--no-progress", "--no-report"]
+             "--fit-mimic-iterations", "0",
+             "--init", "keypoints",  # the in-process baseline has no learned start either
+             "--no-progress", "--no-report"]
 
 
 @pytest.fixture(scope="module")
