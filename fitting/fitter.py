@@ -336,10 +336,7 @@ class BodyFitter:
                 cand = st.index(rep)
                 rot = part.apply(cand.rotations(), torch.arange(m).repeat(n))
                 cand.set("body_aa", matrix_to_axis_angle(rot[:, 1:]))
-                ctg = {
-                    k: (v[rep] if torch.is_tensor(v) and v.dim() > 0 and v.shape[0] == n else v)
-                    for k, v in tg.items()
-                }
+                ctg = _take(tg, rep, n)
                 e, _ = self._energy(cand, ctg, ones[rep], priors=True, grid=grid.index(rep))
                 e = e.reshape(n, m)
                 best = e.argmin(-1)
@@ -539,10 +536,7 @@ class BodyFitter:
         pick = (torch.arange(nb)[:, None] * nh + top).flatten()
         st = st.index(pick)
         iters = iters[pick]
-        tg = {
-            k: (v[pick] if torch.is_tensor(v) and v.dim() > 0 and v.shape[0] == len(rep) else v)
-            for k, v in tg.items()
-        }
+        tg = _take(tg, pick, len(rep))
         tr = self._optimise(
             st,
             tg,
@@ -560,10 +554,7 @@ class BodyFitter:
         best = top.gather(1, second[:, None])[:, 0]
         pick = torch.arange(nb) * keep + second
         st, iters, conv = st.index(pick), iters[pick], conv[pick]
-        tg = {
-            k: (v[pick] if torch.is_tensor(v) and v.dim() > 0 and v.shape[0] == nb * keep else v)
-            for k, v in tg.items()
-        }
+        tg = _take(tg, pick, nb * keep)
 
         # --- silhouette ------------------------------------------------------------------
         has_mask = torch.tensor(
@@ -579,16 +570,9 @@ class BodyFitter:
                 cfg.silhouette_resolution,
                 dt,
             )
-
-            def stg_of(idx):
-                return {
-                    k: (v[idx] if torch.is_tensor(v) and v.dim() > 0 and v.shape[0] == nb else v)
-                    for k, v in tg.items()
-                }
-
             sub = st.index(sidx)
             sub.reset_moments()
-            stg = stg_of(sidx)
+            stg = _take(tg, sidx, nb)
             names_sil = ("root_aa", "body_aa", "betas", "txy", "log_tz")
             if cfg.optimise_focal:
                 names_sil = names_sil + ("log_f",)
@@ -683,6 +667,14 @@ class BodyFitter:
             q.kp_err_px = float(err[i][m].mean()) if m.any() else float("nan")
             q.kp_err_norm = q.kp_err_px / float(scale[i])
         return FitOutput(params, quality, px, kp3d, out.joints)
+
+
+def _take(tg: dict, idx: torch.Tensor, n: int) -> dict:
+    """The per-problem entries (tensors with ``n`` rows) of a task dict, rows ``idx``."""
+    return {
+        k: (v[idx] if torch.is_tensor(v) and v.dim() > 0 and v.shape[0] == n else v)
+        for k, v in tg.items()
+    }
 
 
 def _layout_names(layout: str) -> tuple[str, ...]:
