@@ -91,8 +91,9 @@ class BodyModel(nn.Module):
         ``x'_v = Σ_j W_vj (R_j x_v + o_j)`` is ``Σ_j R_j M_kj + A_kj o_j`` with
         ``A_kj = Σ_v w_kv W_vj`` and ``M_kj = Σ_v w_kv W_vj x_v``, and ``M_kj`` is linear in the
         betas (and in the pose features when the model has pose correctives). Only the (k, j)
-        pairs with ``A_kj != 0`` are kept, so a keypoint costs a few 3x3 products instead of
-        skinning its vertices. Exact: no approximation beyond floating point.
+        pairs where some vertex of keypoint ``k`` is skinned to joint ``j`` are kept, so a
+        keypoint costs a few 3x3 products instead of skinning its vertices. Exact: no
+        approximation beyond floating point.
         """
         dtype = self.v_template.dtype
         w = np.asarray(data.weights, dtype=np.float64)  # (V,J)
@@ -111,7 +112,6 @@ class BodyModel(nn.Module):
                 f"kp_{lay}_{name}", torch.as_tensor(arr, dtype=dt), persistent=False
             )
 
-        buf("pk", kk, torch.long)
         buf("pj", jj, torch.long)
         buf("pa", a[kk, jj])
         buf("pm0", coef @ tpl)  # (P,3)
