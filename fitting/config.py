@@ -81,7 +81,7 @@ class FitConfig:
         },
     )
     pose_iterations: int = field(
-        default=100, metadata={"help": "pose+shape iterations on the chosen hypothesis"}
+        default=130, metadata={"help": "pose+shape iterations on the chosen hypothesis"}
     )
     silhouette_iterations: int = field(
         default=100, metadata={"help": "pose+shape+silhouette iterations (when a mask is given)"}
