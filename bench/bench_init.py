@@ -45,14 +45,6 @@ SIZE = 256
 NOISE_PX = 2.0
 
 
-def scenes(models, class_names, n, shape_prior, limits):
-    pool = render_synthetic_pool(
-        models, class_names, n, SIZE, mask_size=SIZE, seed=SEED, shape_prior=shape_prior,
-        limits=limits,
-    )  # fmt: skip
-    return pool
-
-
 def forward_axis(pose_root: torch.Tensor) -> torch.Tensor:
     return axis_angle_to_matrix(pose_root.double())[..., :, 2]
 
@@ -126,8 +118,10 @@ def synthetic(args, lines):
     reg = RegressorInitializer(args.checkpoint)
     classes = reg.class_names
     t0 = time.perf_counter()
-    pool = scenes(models, classes, args.cases, priors["quadruped"][0],
-                  {k: p[1] for k, p in priors.items()})  # fmt: skip
+    pool = render_synthetic_pool(
+        models, classes, args.cases, SIZE, mask_size=SIZE, seed=SEED,
+        shape_prior=priors["quadruped"][0], limits={k: p[1] for k, p in priors.items()},
+    )  # fmt: skip
     lines.append(f"rendered {args.cases} scenes in {time.perf_counter() - t0:.0f} s")
     images = [(pool["image"][i].permute(1, 2, 0).numpy() * 255).astype(np.uint8)
               for i in range(args.cases)]  # fmt: skip

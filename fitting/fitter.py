@@ -40,6 +40,8 @@ __all__ = ["BodyFitter", "FitOutput", "yaw_hypotheses"]
 log = logging.getLogger(__name__)
 
 _MIN_DEPTH = 0.05  # metres: closest a body may be placed by the closed-form initialisation
+#: Variables of the pose+shape stages (the rigid stage frees only the root and translation).
+_POSE_VARS = ("root_aa", "body_aa", "betas", "txy", "log_tz")
 
 
 def yaw_hypotheses(n: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
@@ -328,10 +330,11 @@ class BodyFitter:
         problem takes the move that lowers its full objective (silhouette included) the most,
         if any does. Scoring only, no optimisation: one batched evaluation per part."""
         ones = torch.ones_like(tg["confidence"])
+        with torch.no_grad():
+            e0, _ = self._energy(st, tg, ones, priors=True, grid=grid)
         for part in self._parts:
             n, m = st.x.shape[0], part.rotations.shape[0]
             with torch.no_grad():
-                e0, _ = self._energy(st, tg, ones, priors=True, grid=grid)
                 rep = torch.arange(n).repeat_interleave(m)
                 cand = st.index(rep)
                 rot = part.apply(cand.rotations(), torch.arange(m).repeat(n))
@@ -340,7 +343,9 @@ class BodyFitter:
                 e, _ = self._energy(cand, ctg, ones[rep], priors=True, grid=grid.index(rep))
                 e = e.reshape(n, m)
                 best = e.argmin(-1)
-                better = e.gather(1, best[:, None])[:, 0] < e0
+                e_best = e.gather(1, best[:, None])[:, 0]
+                better = e_best < e0
+                e0 = torch.where(better, e_best, e0)  # the next part starts from this objective
             if better.any():
                 idx = torch.nonzero(better).flatten()
                 st.assign(idx, cand.index(idx * m + best[idx]))
@@ -519,7 +524,7 @@ class BodyFitter:
         tr = self._optimise(
             st,
             tg,
-            ("root_aa", "body_aa", "betas", "txy", "log_tz"),
+            _POSE_VARS,
             cfg.lr_pose,
             cfg.select_iterations,
             ones,
@@ -540,7 +545,7 @@ class BodyFitter:
         tr = self._optimise(
             st,
             tg,
-            ("root_aa", "body_aa", "betas", "txy", "log_tz"),
+            _POSE_VARS,
             cfg.lr_pose,
             cfg.pose_iterations,
             ones,
@@ -573,7 +578,7 @@ class BodyFitter:
             sub = st.index(sidx)
             sub.reset_moments()
             stg = _take(tg, sidx, nb)
-            names_sil = ("root_aa", "body_aa", "betas", "txy", "log_tz")
+            names_sil = _POSE_VARS
             if cfg.optimise_focal:
                 names_sil = names_sil + ("log_f",)
             if cfg.part_hypotheses and self._parts:

@@ -158,6 +158,12 @@ def _failed(inst_id: str, image: str, cls: str | None, reason: str) -> dict:
 Initializer = Callable[[list[Instance], str], "BodyParams | Initialisation | None"]
 
 
+def _takes_prediction(inst: Instance, predicted: str | None) -> bool:
+    """Whether a predicted family replaces ``inst``'s: only where the annotation named no
+    species (no family, or the reader's fallback)."""
+    return bool(predicted) and (not inst.family or inst.family_assumed)
+
+
 class FitJob:
     """Models, priors and fitter of a run; fits batches of instances of one class and layout.
 
@@ -230,10 +236,7 @@ class FitJob:
                 records[i] = self._write_instance(
                     insts[i], k, obs, result, images.get(i), masks[i], model
                 )
-                inst_i = insts[i]
-                if families is not None and families[k] and (
-                    not inst_i.family or inst_i.family_assumed
-                ):
+                if families is not None and _takes_prediction(insts[i], families[k]):
                     records[i]["predicted_family"] = families[k]
         return [records[i] for i in range(len(insts))]
 
@@ -273,7 +276,7 @@ class FitJob:
             idx = []
             for k, x in enumerate(insts):
                 fam = x.family
-                if predicted is not None and predicted[k] and (not fam or x.family_assumed):
+                if predicted is not None and _takes_prediction(x, predicted[k]):
                     fam = predicted[k]
                 try:
                     idx.append(prior.class_index(fam) if fam else -1)

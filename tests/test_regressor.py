@@ -42,6 +42,20 @@ def tiny_cfg(**kw) -> ModelConfig:
     return ModelConfig(**base)
 
 
+def _tiny_checkpoint(path, h, a):
+    """An untrained tiny network saved as a training checkpoint at ``path``."""
+    cfg = TrainConfig(model=tiny_cfg())
+    save_checkpoint(
+        path,
+        {
+            "config": dataclasses.asdict(cfg),
+            "model": DeMRNet(cfg.model, h, a).state_dict(),
+            "step": 0,
+        },
+    )
+    return path
+
+
 @pytest.fixture(scope="module")
 def batch(models):
     h, a = models
@@ -380,16 +394,7 @@ def test_initializer_on_instances(models, example_instances, tmp_path):
     from regressor.initializer import RegressorInitializer
 
     h, a = models
-    cfg = TrainConfig(model=tiny_cfg())
-    path = tmp_path / "ck.pt"
-    save_checkpoint(
-        path,
-        {
-            "config": dataclasses.asdict(cfg),
-            "model": DeMRNet(cfg.model, h, a).state_dict(),
-            "step": 0,
-        },
-    )
+    path = _tiny_checkpoint(tmp_path / "ck.pt", h, a)
     preds = RegressorInitializer(path).predict(example_instances)
     assert len(preds) == 2
     for p in preds:
@@ -404,16 +409,7 @@ def test_evaluate_script_writes_table(models, tmp_path):
 
     torch.manual_seed(0)
     h, a = models
-    cfg = TrainConfig(model=tiny_cfg())
-    path = tmp_path / "tiny.pt"
-    save_checkpoint(
-        path,
-        {
-            "config": dataclasses.asdict(cfg),
-            "model": DeMRNet(cfg.model, h, a).state_dict(),
-            "step": 0,
-        },
-    )
+    path = _tiny_checkpoint(tmp_path / "tiny.pt", h, a)
     ev = _script("evaluate")
     md, js = tmp_path / "t.md", tmp_path / "m.json"
     assert (
