@@ -113,11 +113,18 @@ def _jump_plan(parents: tuple[int, ...]) -> tuple[tuple[int, ...], ...]:
     return tuple(plan)
 
 
+@lru_cache(maxsize=64)
+def _jump_index(parents: tuple[int, ...], device: torch.device) -> tuple[torch.Tensor, ...]:
+    """:func:`_jump_plan` as index tensors on ``device`` (built once per tree and device)."""
+    return tuple(torch.tensor(anc, device=device) for anc in _jump_plan(parents))
+
+
 def forward_kinematics(
     rotmats: torch.Tensor,
     rest_joints: torch.Tensor,
     parents: list[int] | torch.Tensor,
     method: str = "auto",
+    homogeneous: bool = True,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Compose local joint rotations along the kinematic tree.
 
@@ -129,11 +136,14 @@ def forward_kinematics(
             every joint composes with its ancestor ``2^k`` levels up, ``ceil(log2(depth+1))``
             steps) or ``"auto"`` (jumping for small batches, see ``JUMP_MAX_ELEMENTS``). The
             results agree to floating-point rounding.
+        homogeneous: return 4x4 transforms (True) or only their top (B,J,3,4) rows, which
+            is all skinning needs and saves building the constant bottom row.
 
     Returns:
         posed_joints: (B,J,3) joint locations after posing.
         rel_transforms: (B,J,4,4) transforms mapping rest-pose points to posed points for
-            each joint's rigid part (``G_j · G_j(rest)^{-1}``), as used by skinning.
+            each joint's rigid part (``G_j · G_j(rest)^{-1}``), as used by skinning;
+            (B,J,3,4) with ``homogeneous=False``.
     """
     parents = [int(p) for p in (parents.tolist() if torch.is_tensor(parents) else parents)]
     b, j = rest_joints.shape[:2]
@@ -144,8 +154,7 @@ def forward_kinematics(
         eye = torch.eye(3, dtype=rotmats.dtype, device=rotmats.device).expand(b, 1, 3, 3)
         world_r = torch.cat([rotmats, eye], dim=1)
         world_t = torch.cat([rel, rel.new_zeros(b, 1, 3)], dim=1)
-        for anc in _jump_plan(tuple(parents)):
-            idx = torch.tensor(anc, device=rotmats.device)
+        for idx in _jump_index(tuple(parents), rotmats.device):
             ar, at = world_r[:, idx], world_t[:, idx]
             world_t = (ar @ world_t[..., None])[..., 0] + at
             world_r = ar @ world_r
@@ -164,8 +173,9 @@ def forward_kinematics(
     # the transform acting on rest-pose coordinates: x -> R_w x + (t_w - R_w j_rest)
     offset = world_t - (world_r @ rest_joints[..., None])[..., 0]
     top = torch.cat([world_r, offset[..., None]], dim=-1)
-    bottom = torch.zeros_like(top[..., :1, :])
-    bottom[..., 0, 3] = 1
+    if not homogeneous:
+        return world_t, top
+    bottom = top.new_tensor([0.0, 0.0, 0.0, 1.0]).expand(b, j, 1, 4)
     return world_t, torch.cat([top, bottom], dim=-2)
 
 

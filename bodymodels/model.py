@@ -112,13 +112,14 @@ class BodyModel(nn.Module):
                 f"kp_{lay}_{name}", torch.as_tensor(arr, dtype=dt), persistent=False
             )
 
+        # homogeneous moments [M_kj; A_kj]: the 4th row is constant (shape/pose-independent)
+        pad = lambda x: np.concatenate([x, np.zeros_like(x[:, :1])], axis=1)  # noqa: E731
         buf("pj", jj, torch.long)
-        buf("pa", a[kk, jj])
-        buf("pm0", coef @ tpl)  # (P,3)
-        buf("pmdirs", np.einsum("pv,vcs->pcs", coef, sdirs))  # (P,3,S)
+        buf("pm0", np.concatenate([coef @ tpl, a[kk, jj][:, None]], axis=1))  # (P,4)
+        buf("pmdirs", pad(np.einsum("pv,vcs->pcs", coef, sdirs)))  # (P,4,S)
         if data.posedirs is not None:
             pdirs = np.asarray(data.posedirs, dtype=np.float64)[vids]
-            buf("pmpose", np.einsum("pv,vcq->pcq", coef, pdirs))  # (P,3,9(J-1))
+            buf("pmpose", pad(np.einsum("pv,vcq->pcq", coef, pdirs)))  # (P,4,9(J-1))
         scatter = np.zeros((vw.shape[0], len(kk)))
         scatter[kk, np.arange(len(kk))] = 1.0
         buf("pscatter", scatter)  # (K,P)
@@ -240,13 +241,12 @@ class BodyModel(nn.Module):
         get = lambda n: getattr(self, f"kp_{layout}_{n}", None)  # noqa: E731
         betas, rotmats, transl = self._inputs(betas, pose, transl)
         rest_joints = self.rest_joints(betas)
-        joints, rel = forward_kinematics(rotmats, rest_joints, self.parents)
+        joints, rel = forward_kinematics(rotmats, rest_joints, self.parents, homogeneous=False)
         s = betas.shape[-1]
         m = get("pm0") + torch.einsum("bs,pcs->bpc", betas, get("pmdirs")[..., :s])
         if get("pmpose") is not None:
             m = m + torch.einsum("bq,pcq->bpc", pose_features(rotmats), get("pmpose"))
-        t = rel[:, get("pj"), :3, :]  # (B,P,3,4)
-        contrib = (t[..., :3] @ m[..., None])[..., 0] + get("pa")[:, None] * t[..., 3]
+        contrib = (rel[:, get("pj")] @ m[..., None])[..., 0]  # (B,P,3): T_j [M_kj; A_kj]
         kp = torch.einsum("kj,bjc->bkc", jw, joints)
         kp = kp + torch.einsum("kp,bpc->bkc", get("pscatter"), contrib)
         if transl is not None:

@@ -60,14 +60,23 @@ class FitConfig:
         metadata={"help": "with a given initialisation (regressor), still try the yaw hypotheses"},
     )
     rigid_iterations: int = field(
-        default=40, metadata={"help": "iterations of the rigid stage (orientation, translation)"}
+        default=10,
+        metadata={
+            "help": "iterations of the rigid stage (orientation, translation) for quadrupeds: "
+            "few, so that the yaw hypotheses stay apart until shape and pose are free "
+            "(with the mean shape they drift to the same biased orientation)"
+        },
+    )
+    rigid_iterations_human: int = field(
+        default=40,
+        metadata={"help": "the same for humans, whose torso fixes the orientation well"},
     )
     select_iterations: int = field(
         default=40,
         metadata={"help": "pose+shape iterations run on every hypothesis before choosing one"},
     )
     keep_hypotheses: int = field(
-        default=2,
+        default=3,
         metadata={
             "help": "hypotheses per instance carried from the selection through the pose+shape "
             "stage, the lowest final objective winning (quadrupeds)"
@@ -79,6 +88,17 @@ class FitConfig:
             "help": "the same for humans: their keypoints leave depth ambiguities the objective "
             "cannot rank, so finishing more hypotheses does not help them (bench/bench_fit.py)"
         },
+    )
+    shape_hypothesis_axes: int = field(
+        default=2,
+        metadata={
+            "help": "after the selection, the best hypothesis is also restarted with its shape "
+            "moved by ±shape_hypothesis_sigma along this many leading principal axes of its "
+            "class's shape prior (2 starts per axis; the lowest final objective wins)"
+        },
+    )
+    shape_hypothesis_sigma: float = field(
+        default=1.5, metadata={"help": "step of those shape restarts, in prior standard deviations"}
     )
     pose_iterations: int = field(
         default=130, metadata={"help": "pose+shape iterations on the chosen hypothesis"}
@@ -92,6 +112,13 @@ class FitConfig:
     lr_rigid: float = field(default=0.05, metadata={"help": "Adam step, rigid stage"})
     lr_pose: float = field(default=0.02, metadata={"help": "Adam step, pose/shape stages"})
     lr_silhouette: float = field(default=0.01, metadata={"help": "Adam step, silhouette stage"})
+    shape_step_factor: float = field(
+        default=3.0,
+        metadata={
+            "help": "Adam step of the shape coefficients as a multiple of the stage's step "
+            "(a prior standard deviation is ~1 in betas but a rotation moves ~0.3 rad)"
+        },
+    )
     gmof_sigma: float = field(
         default=0.1, metadata={"help": "Geman-McClure scale, fraction of the bbox size"}
     )

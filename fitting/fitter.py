@@ -232,6 +232,28 @@ class BodyFitter:
         betas[known] = means[cls[known]]
         return betas
 
+    def _shape_offsets(self, betas: torch.Tensor, tg: dict, nh: int) -> torch.Tensor:
+        """(nb,A,S) shape restarts for instances whose best hypothesis has ``betas`` (nb,S):
+        ``±sigma`` along the leading principal axes of each instance's class prior (of the
+        class given, the most probable one, or the best-fitting one; N(0, I) without a prior).
+        """
+        n_axes = min(self.config.shape_hypothesis_axes, self.model.num_betas)
+        nb, s = betas.shape
+        if n_axes <= 0:
+            return betas.new_zeros(nb, 0, s)
+        if self.shape_prior is None:
+            axes = torch.eye(s, dtype=betas.dtype)[None, :n_axes].expand(nb, -1, -1)
+        else:
+            cls = tg["class_index"][::nh] if tg["class_index"] is not None else None
+            if tg["class_probs"] is not None:
+                cls = tg["class_probs"][::nh].argmax(-1)
+            with torch.no_grad():
+                best = self.shape_prior.energy_all(betas).argmin(-1)
+            cls = best if cls is None else torch.where(cls >= 0, cls, best)
+            axes = self.shape_prior.principal_axes(n_axes).to(betas)[cls]  # (nb,A,S)
+        step = self.config.shape_hypothesis_sigma * axes
+        return torch.cat([step, -step], dim=1)
+
     def _limit_energy(self, body_aa: torch.Tensor) -> torch.Tensor:
         if self.joint_limits is None:
             return torch.zeros(body_aa.shape[0], dtype=body_aa.dtype)
@@ -306,6 +328,7 @@ class BodyFitter:
         n = st.x.shape[0]
         st.x = st.x.detach().clone().requires_grad_(True)
         lrs = lr * st.column_mask(names).to(st.x.dtype)
+        lrs[st.slices["betas"]] *= self.config.shape_step_factor
         opt = BatchedAdam([st.x], [lrs], state=[st.adam])
         tracker = ConvergenceTracker(
             n, self.config.convergence_window, self.config.convergence_tol, device=st.x.device
@@ -510,6 +533,7 @@ class BodyFitter:
             log_tz[first] = init.transl[vidx, 2:].to(dt).clamp_min(_MIN_DEPTH).log()
             st.set("txy", txy)
             st.set("log_tz", log_tz)
+        human = self.model.body_class == "human"
         iters = torch.zeros(len(rep), dtype=torch.long)
         conv = torch.ones(len(rep), dtype=torch.bool)
         tr = self._optimise(
@@ -517,7 +541,7 @@ class BodyFitter:
             tg,
             ("root_aa", "txy", "log_tz"),
             cfg.lr_rigid,
-            cfg.rigid_iterations,
+            cfg.rigid_iterations_human if human else cfg.rigid_iterations,
             energy=self._rigid_energy(st, tg, kpw),
         )
         iters += tr.iterations
@@ -535,11 +559,18 @@ class BodyFitter:
         # --- keep the best hypotheses, finish them, choose one per instance ---------------
         with torch.no_grad():
             e, _ = self._energy(st, tg, ones, priors=True)
-        human = self.model.body_class == "human"
         keep = max(1, min(cfg.keep_hypotheses_human if human else cfg.keep_hypotheses, nh))
         top = e.reshape(nb, nh).topk(keep, dim=-1, largest=False).indices  # (nb,keep)
+        offsets = self._shape_offsets(st.betas[torch.arange(nb) * nh + top[:, 0]], tg, nh)
+        nalt = offsets.shape[1]  # shape restarts of each instance's best hypothesis
+        top = torch.cat([top, top[:, :1].expand(nb, nalt)], dim=1)
+        keep = keep + nalt
         pick = (torch.arange(nb)[:, None] * nh + top).flatten()
         st = st.index(pick)
+        if nalt:
+            betas = st.betas.reshape(nb, keep, -1).clone()
+            betas[:, keep - nalt :] += offsets
+            st.set("betas", betas.reshape(nb * keep, -1))
         iters = iters[pick]
         tg = _take(tg, pick, len(rep))
         tr = self._optimise(

@@ -48,22 +48,25 @@ class BatchedAdam:
                 (torch.zeros_like(p), torch.zeros_like(p), torch.zeros_like(p)) for p in params
             ]
         self.state = [tuple(t.clone() for t in s) for s in state]
+        self._free = [lr > 0 for lr in self.lrs]  # elements with a learning rate
 
     @torch.no_grad()
     def step(self, active: torch.Tensor) -> None:
         """Apply one update to the samples where ``active`` (B,) bool is True."""
-        for p, (m, v, t), lr in zip(self.params, self.state, self.lrs, strict=True):
+        for p, (m, v, t), lr, free in zip(
+            self.params, self.state, self.lrs, self._free, strict=True
+        ):
             if p.grad is None:
                 continue
             shape = (-1,) + (1,) * (p.dim() - 1)
-            a = active.view(shape) & (lr > 0)
+            a = (active.view(shape) & free).to(p.dtype)  # 1 where this element moves
             g = torch.nan_to_num(p.grad, nan=0.0, posinf=0.0, neginf=0.0)
-            t.add_(a.to(t.dtype))
-            m.copy_(torch.where(a, self.b1 * m + (1 - self.b1) * g, m))
-            v.copy_(torch.where(a, self.b2 * v + (1 - self.b2) * g * g, v))
+            t.add_(a)
+            m.lerp_(g, a * (1 - self.b1))  # frozen elements: weight 0 keeps the moment
+            v.lerp_(g * g, a * (1 - self.b2))
             tc = t.clamp_min(1)
-            upd = lr * (m / (1 - self.b1**tc)) / ((v / (1 - self.b2**tc)).sqrt() + self.eps)
-            p.sub_(torch.where(a, upd, torch.zeros_like(upd)))
+            denom = (v / (1 - self.b2**tc)).sqrt_().add_(self.eps)
+            p.addcdiv_(m / (1 - self.b1**tc) * (lr * a), denom, value=-1.0)
 
     def zero_grad(self) -> None:
         """Reset gradients of all parameters."""

@@ -99,6 +99,33 @@ def test_batched_adam_masks_samples():
     assert (p[0] < 1).all() and torch.allclose(p[0], p[2])
 
 
+def test_batched_adam_matches_torch_adam_per_sample():
+    """All samples active: the trajectory is torch.optim.Adam's; a sample frozen for the first
+    steps then follows Adam from its own first step (its own bias correction)."""
+    target = torch.tensor([[1.0, -2.0], [0.5, 3.0], [-1.0, 0.25]], dtype=torch.float64)
+    p = torch.zeros(3, 2, dtype=torch.float64, requires_grad=True)
+    ref = torch.zeros(3, 2, dtype=torch.float64, requires_grad=True)
+    late = torch.zeros(1, 2, dtype=torch.float64, requires_grad=True)
+    weight = torch.tensor([[1.0], [3.0], [0.5]], dtype=torch.float64)
+    opt = BatchedAdam([p], [0.05])
+    ref_opt = torch.optim.Adam([ref], lr=0.05)
+    late_opt = torch.optim.Adam([late], lr=0.05)
+    for it in range(30):
+        active = torch.tensor([True, it >= 10, True])
+        opt.zero_grad()
+        ref_opt.zero_grad()
+        (((p - target) ** 2) * weight).sum().backward()
+        (((ref - target) ** 2) * weight).sum().backward()
+        opt.step(active)
+        ref_opt.step()
+        if it >= 10:
+            late_opt.zero_grad()
+            (3.0 * (late - target[1:2]) ** 2).sum().backward()
+            late_opt.step()
+    torch.testing.assert_close(p[[0, 2]].detach(), ref[[0, 2]].detach(), rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(p[1:2].detach(), late.detach(), rtol=1e-12, atol=1e-12)
+
+
 def test_projection_centre_and_depth():
     pts = torch.tensor([[[0.0, 0.0, 2.0], [1.0, -1.0, 4.0]]], dtype=torch.float64)
     px, depth = project_perspective(
@@ -140,3 +167,75 @@ def test_keeping_more_hypotheses_never_ends_higher(tiny):
         assert 0 <= q3.hypothesis < FAST.yaw_hypotheses
     pairs = zip(one.quality, three.quality, strict=True)
     assert any(q3.loss < q1.loss - 1e-6 for q1, q3 in pairs)
+
+
+def test_shape_restarts_never_end_higher(tiny):
+    """The shape restarts are extra problems next to the kept hypotheses, whose trajectories
+    they do not change; the lowest final objective can only be lower with them."""
+    syn = make_synthetic(tiny, "coco17", 4, seed=9, masks=False)
+    cfg0 = dataclasses.replace(FAST, shape_hypothesis_axes=0)
+    cfg2 = dataclasses.replace(FAST, shape_hypothesis_axes=2)
+    base = BodyFitter(tiny, cfg0).fit(syn.obs)
+    more = BodyFitter(tiny, cfg2).fit(syn.obs)
+    for q0, q2 in zip(base.quality, more.quality, strict=True):
+        assert q2.loss <= q0.loss + 1e-9
+    pairs = zip(base.quality, more.quality, strict=True)
+    assert any(q2.loss < q0.loss - 1e-6 for q0, q2 in pairs)  # and they do get used
+
+
+def test_shape_restart_offsets_follow_the_class_prior(tiny):
+    from priors.shape import ClassShapePrior
+
+    s = tiny.num_betas
+    rng = np.random.default_rng(0)
+    means = rng.normal(size=(2, s))
+    covs = np.stack([np.diag(rng.uniform(0.2, 2.0, s)) for _ in range(2)])
+    prior = ClassShapePrior(["cat", "dog"], means, covs, dtype=torch.float64)
+    cfg = dataclasses.replace(FAST, shape_hypothesis_axes=2, shape_hypothesis_sigma=1.5)
+    fitter = BodyFitter(tiny, cfg, shape_prior=prior)
+    betas = torch.as_tensor(np.stack([means[1], means[0], means[1]]))  # 3 instances
+    nh = 2  # problems per instance in the task dict
+    tg = {"class_index": torch.tensor([0, 0, -1, -1, 1, 1]), "class_probs": None}
+    off = fitter._shape_offsets(betas, tg, nh)  # (3, 4, S)
+    axes = prior.principal_axes(2)
+    # instance 0: class 0 given; 1: unknown -> best fitting (its betas are class 0's mean)
+    for i, c in ((0, 0), (1, 0), (2, 1)):
+        torch.testing.assert_close(off[i], torch.cat([1.5 * axes[c], -1.5 * axes[c]]))
+    tg["class_probs"] = torch.tensor([[0.2, 0.8]] * 6, dtype=torch.float64)
+    off = fitter._shape_offsets(betas, tg, nh)
+    torch.testing.assert_close(off[0], torch.cat([1.5 * axes[1], -1.5 * axes[1]]))
+    none = BodyFitter(tiny, cfg)._shape_offsets(betas, tg, nh)  # N(0, I): the first betas
+    torch.testing.assert_close(none[0, :2], 1.5 * torch.eye(s, dtype=torch.float64)[:2])
+
+
+def test_shape_columns_take_the_shape_step_factor(tiny):
+    """Adam's first step moves every free element by its step size: betas by
+    shape_step_factor times the stage's step, rotations by the step itself."""
+    from fitting.fitter import _POSE_VARS
+
+    syn = make_synthetic(tiny, "coco17", 2, seed=4, masks=False)
+    cfg = dataclasses.replace(FAST, shape_step_factor=3.0)
+    fitter = BodyFitter(tiny, cfg)
+    captured = {}
+    orig = BodyFitter._optimise
+
+    def one_step(self, st, tg, names, lr, iters, *a, **kw):
+        if names == _POSE_VARS and "st" not in captured:
+            captured.update(st=st, before=st.x.detach().clone(), lr=lr)
+            return orig(self, st, tg, names, lr, 1, *a, **kw)
+        return orig(self, st, tg, names, lr, iters, *a, **kw)
+
+    BodyFitter._optimise = one_step
+    try:
+        fitter.fit(syn.obs)
+    finally:
+        BodyFitter._optimise = orig
+    st = captured["st"]
+    step = (st.x - captured["before"]).abs()
+    moved_b = step[:, st.slices["betas"]]
+    moved_p = step[:, st.slices["body_aa"]]
+    lr = captured["lr"]
+    # |m̂/√v̂| = 1 on a first step, up to Adam's eps against gradients of ~1e-4
+    assert moved_b.max() > 0 and moved_p.max() > 0
+    np.testing.assert_allclose(moved_b[moved_b > 0], 3 * lr, rtol=1e-3)
+    np.testing.assert_allclose(moved_p[moved_p > 0], lr, rtol=1e-3)

@@ -240,3 +240,29 @@ def test_official_smal_family_prior():
         # every family's own mean is its most likely under the 5 family priors
         e = p.energy_all(means[:, :s], energy="nll")
         assert torch.equal(e.argmin(1), torch.arange(5))
+
+
+def test_principal_axes_span_the_class_covariance():
+    """Single Gaussians: the full set of scaled axes rebuilds the covariance, largest first.
+    Mixtures: the axes are those of the moment-matched Gaussian (checked against samples)."""
+    p = _prior(c=2, s=4, seed=3)
+    axes = p.principal_axes(4).numpy()  # (C,4,S)
+    for c in range(2):
+        _, cov = p.class_gaussian(c)
+        np.testing.assert_allclose(axes[c].T @ axes[c], cov, atol=1e-10)
+        norms = (axes[c] ** 2).sum(-1)
+        np.testing.assert_allclose(norms, np.linalg.eigvalsh(cov)[::-1], rtol=1e-10)
+    assert p.principal_axes(2).shape == (2, 2, 4)
+    rng = np.random.default_rng(4)
+    means = np.array([[[0.0, 0.0], [3.0, 1.0]]])
+    covs = np.array([[np.diag([0.5, 0.2]), np.diag([0.1, 0.4])]])
+    weights = np.array([[0.3, 0.7]])
+    mix = ClassShapePrior(["dog"], means, covs, weights=weights, dtype=torch.float64)
+    comp = rng.random(400_000) < 0.7
+    x = np.where(
+        comp[:, None],
+        rng.multivariate_normal(means[0, 1], covs[0, 1], comp.size),
+        rng.multivariate_normal(means[0, 0], covs[0, 0], comp.size),
+    )
+    a = mix.principal_axes(2).numpy()[0]
+    np.testing.assert_allclose(a.T @ a, np.cov(x.T), atol=0.02)
