@@ -76,7 +76,7 @@ class FitConfig:
         metadata={"help": "pose+shape iterations run on every hypothesis before choosing one"},
     )
     keep_hypotheses: int = field(
-        default=3,
+        default=2,
         metadata={
             "help": "hypotheses per instance carried from the selection through the pose+shape "
             "stage, the lowest final objective winning (quadrupeds)"
@@ -90,11 +90,13 @@ class FitConfig:
         },
     )
     shape_hypothesis_axes: int = field(
-        default=2,
+        default=0,
         metadata={
             "help": "after the selection, the best hypothesis is also restarted with its shape "
             "moved by ±shape_hypothesis_sigma along this many leading principal axes of its "
-            "class's shape prior (2 starts per axis; the lowest final objective wins)"
+            "class's shape prior (2 starts per axis; the lowest final objective wins). 2 axes "
+            "lower the synthetic quadruped PA-MPVPE by ~4% (with keep_hypotheses=3) but the "
+            "pose+shape stage then fits 7 problems per image instead of 2 (bench/bench_fit.py)"
         },
     )
     shape_hypothesis_sigma: float = field(

@@ -556,7 +556,7 @@ class BodyFitter:
         )
         iters += tr.iterations
 
-        # --- keep the best hypotheses, finish them, choose one per instance ---------------
+        # --- finish the best hypotheses (and shape restarts); the lowest objective wins ----
         with torch.no_grad():
             e, _ = self._energy(st, tg, ones, priors=True)
         keep = max(1, min(cfg.keep_hypotheses_human if human else cfg.keep_hypotheses, nh))
@@ -564,33 +564,23 @@ class BodyFitter:
         offsets = self._shape_offsets(st.betas[torch.arange(nb) * nh + top[:, 0]], tg, nh)
         nalt = offsets.shape[1]  # shape restarts of each instance's best hypothesis
         top = torch.cat([top, top[:, :1].expand(nb, nalt)], dim=1)
-        keep = keep + nalt
+        per = keep + nalt  # problems per instance
         pick = (torch.arange(nb)[:, None] * nh + top).flatten()
         st = st.index(pick)
         if nalt:
-            betas = st.betas.reshape(nb, keep, -1).clone()
-            betas[:, keep - nalt :] += offsets
-            st.set("betas", betas.reshape(nb * keep, -1))
-        iters = iters[pick]
+            betas = st.betas.reshape(nb, per, -1).clone()
+            betas[:, keep:] += offsets
+            st.set("betas", betas.reshape(nb * per, -1))
+        iters, hyp = iters[pick], top.flatten()
         tg = _take(tg, pick, len(rep))
-        tr = self._optimise(
-            st,
-            tg,
-            _POSE_VARS,
-            cfg.lr_pose,
-            cfg.pose_iterations,
-            ones,
-            priors=True,
-        )
+        tr = self._optimise(st, tg, _POSE_VARS, cfg.lr_pose, cfg.pose_iterations, ones, priors=True)
         iters += tr.iterations
         conv = tr.converged | (tr.iterations < cfg.pose_iterations)
         with torch.no_grad():
             e, _ = self._energy(st, tg, ones, priors=True)
-        second = e.reshape(nb, keep).argmin(-1)
-        best = top.gather(1, second[:, None])[:, 0]
-        pick = torch.arange(nb) * keep + second
-        st, iters, conv = st.index(pick), iters[pick], conv[pick]
-        tg = _take(tg, pick, nb * keep)
+        pick = torch.arange(nb) * per + e.reshape(nb, per).argmin(-1)
+        st, iters, conv, best = st.index(pick), iters[pick], conv[pick], hyp[pick]
+        tg = _take(tg, pick, nb * per)
 
         # --- silhouette ------------------------------------------------------------------
         has_mask = torch.tensor(
