@@ -46,8 +46,7 @@ def recovery(spec: str, layout: str, cases: int, batch: int, cfg: FitConfig, lin
         cls, betas = None, None
         if shape_prior is not None:  # cycle through the families, shapes from their priors
             cls = k % shape_prior.num_classes
-            mean, cov = shape_prior.class_gaussian(cls)
-            betas = torch.as_tensor(rng.multivariate_normal(mean, cov, n))
+            betas = torch.as_tensor(shape_prior.sample(cls, n, rng))
         syn = make_synthetic(
             model,
             layout,

@@ -82,10 +82,10 @@ def make_examples(
         prior = shape_priors.get(cls)
         if prior is not None and family is not None:
             c = prior.class_index(family)
-            mean, cov = (np.asarray(a) for a in prior.class_gaussian(c))
-            betas = torch.as_tensor(rng.multivariate_normal(mean, cov * 0.5), dtype=torch.float64)[
-                None
-            ]
+            draw = prior.sample(c, 1, rng)[0]
+            mean = (prior.weights[c, :, None] * prior.means[c]).sum(0).double().numpy()
+            # half the class variance about its mean: typical rather than extreme shapes
+            betas = torch.as_tensor(mean + math.sqrt(0.5) * (draw - mean))[None]
         elif cls == "human":
             betas = torch.as_tensor(rng.normal(0, 0.7, model.num_betas), dtype=torch.float64)[None]
         yaw = None

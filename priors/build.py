@@ -55,6 +55,7 @@ log = logging.getLogger(__name__)
 MESH_SUFFIXES = (".obj", ".ply")
 _LABEL_KEYS = ("family", "labels", "label", "classes", "class")
 _NAME_KEYS = ("family_names", "class_names", "names")
+_GROUP_KEYS = ("groups", "archetype")
 
 
 @dataclass
@@ -68,6 +69,9 @@ class ShapeSamples:
         model_name: identity of the model whose shape space the betas live in (``""``: unknown).
         ids: (N,) identifier of each sample (file stem, row number) for messages.
         source: where the samples came from (for provenance).
+        groups: optional (N,) sub-class group of each sample (e.g. the breed archetype a
+            generated dog was drawn from); with ``ShapeFitConfig.group_components`` each group
+            of a class becomes one mixture component.
     """
 
     betas: np.ndarray
@@ -76,6 +80,7 @@ class ShapeSamples:
     model_name: str = ""
     ids: list[str] = field(default_factory=list)
     source: str = ""
+    groups: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.betas = np.asarray(self.betas, dtype=np.float64)
@@ -83,6 +88,8 @@ class ShapeSamples:
         self.class_names = [canonical_class_name(n) for n in self.class_names]
         if not self.ids:
             self.ids = [str(i) for i in range(len(self.labels))]
+        if self.groups is not None:
+            self.groups = np.asarray(self.groups).astype(str).reshape(-1)
         self.validate()
 
     @property
@@ -101,6 +108,8 @@ class ShapeSamples:
             raise ValueError(f"{len(self.labels)} labels for {b.shape[0]} rows of betas")
         if len(self.ids) != b.shape[0]:
             raise ValueError(f"{len(self.ids)} ids for {b.shape[0]} rows")
+        if self.groups is not None and self.groups.shape != (b.shape[0],):
+            raise ValueError(f"{len(self.groups)} group labels for {b.shape[0]} rows")
         bad = np.nonzero(~np.all(np.isfinite(b), axis=1))[0]
         if len(bad):
             raise ValueError(
@@ -147,7 +156,8 @@ def read_shape_table(path: str | Path, config: TableConfig | None = None) -> Sha
     """Read shape parameters with class labels from ``.npz`` or ``.csv``.
 
     ``.npz``: ``betas`` (N,S), labels under ``family``/``labels``/``classes`` (ints indexing
-    ``family_names``/``class_names``, or names), optional ``model_name``.
+    ``family_names``/``class_names``, or names), optional ``model_name`` and sub-class groups
+    under ``groups``/``archetype``.
     ``.csv``: a header row; the class column (``config.class_column``) and the columns starting
     with ``config.beta_prefix`` (in header order).
     """
@@ -168,10 +178,11 @@ def read_shape_table(path: str | Path, config: TableConfig | None = None) -> Sha
             name_key = next((k for k in _NAME_KEYS if k in keys), None)
             names = [str(s) for s in z[name_key]] if name_key else None
             labels, names = _labels_from_values(z[lab_key].tolist(), names, str(path))
+            grp_key = next((k for k in _GROUP_KEYS if k in keys), None)
             return ShapeSamples(
                 z["betas"], labels, names,
                 model_name=str(z["model_name"]) if "model_name" in keys else "",
-                source=str(path),
+                source=str(path), groups=z[grp_key] if grp_key else None,
             )  # fmt: skip
     if path.suffix == ".csv":
         with open(path, newline="") as fh:
@@ -426,7 +437,24 @@ class _ClassFit:
         return gmm_logpdf(x, self.weights, self.means, self.covs)
 
 
-def _fit_class(x: np.ndarray, cfg: ShapeFitConfig, name: str) -> _ClassFit:
+def _fit_class(
+    x: np.ndarray, cfg: ShapeFitConfig, name: str, groups: np.ndarray | None = None
+) -> _ClassFit:
+    if groups is not None and cfg.group_components and len(np.unique(groups)) > 1:
+        # one Gaussian per group, weighted by its share of the samples
+        parts = [
+            _fit_class(x[groups == g], _single(cfg), f"{name} group {g!r}")
+            for g in np.unique(groups)
+        ]
+        n_used = np.array([p.n_used for p in parts], dtype=np.float64)
+        return _ClassFit(
+            n_used / n_used.sum(),
+            np.concatenate([p.means for p in parts]),
+            np.concatenate([p.covs for p in parts]),
+            int(n_used.sum()),
+            float(np.mean([p.shrinkage for p in parts])),
+            sum(p.floored for p in parts),
+        )
     n, d = x.shape
     need = max(cfg.min_samples, min_samples_required(d, cfg.shrinkage))
     if n < need:
@@ -456,7 +484,10 @@ def _fit_class(x: np.ndarray, cfg: ShapeFitConfig, name: str) -> _ClassFit:
 
 
 def _heldout(
-    x_by_class: list[np.ndarray], cfg: ShapeFitConfig, names: list[str]
+    x_by_class: list[np.ndarray],
+    cfg: ShapeFitConfig,
+    names: list[str],
+    g_by_class: list[np.ndarray | None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Mean held-out log-likelihood per class under its class prior and the pooled prior."""
     c = len(x_by_class)
@@ -472,7 +503,10 @@ def _heldout(
         tot_c = tot_p = 0.0
         try:
             for train, test in kfold_indices(n, k, cfg.seed):
-                fc = _fit_class(xc[train], cfg, f"{names[ci]} (fold)")
+                gc = None if g_by_class is None or g_by_class[ci] is None else g_by_class[ci]
+                fc = _fit_class(
+                    xc[train], cfg, f"{names[ci]} (fold)", None if gc is None else gc[train]
+                )
                 pooled_x = np.concatenate([*others, xc[train]])
                 fp = _fit_class(pooled_x, _single(cfg), "pooled (fold)")
                 tot_c += fc.logpdf(xc[test]).sum()
@@ -538,15 +572,19 @@ def fit_shape_prior(
     names = samples.class_names
     counts = samples.counts()
     x_by_class = [samples.betas[samples.labels == c] for c in range(len(names))]
+    g_by_class = [
+        None if samples.groups is None else samples.groups[samples.labels == c]
+        for c in range(len(names))
+    ]
     fits = []
     for ci, xc in enumerate(x_by_class):
         if len(xc) == 0:
             raise InsufficientSamplesError(
                 f"class {names[ci]!r} has no samples; drop it from the class list"
             )
-        fits.append(_fit_class(xc, cfg, f"class {names[ci]!r}"))
+        fits.append(_fit_class(xc, cfg, f"class {names[ci]!r}", g_by_class[ci]))
     pooled = _fit_class(samples.betas, _single(cfg), "pooled")
-    ll_c, ll_p = _heldout(x_by_class, cfg, names)
+    ll_c, ll_p = _heldout(x_by_class, cfg, names, g_by_class)
     k = max(len(f.weights) for f in fits)
     c = len(names)
     means, covs, weights = np.zeros((c, k, s)), np.tile(np.eye(s), (c, k, 1, 1)), np.zeros((c, k))

@@ -55,6 +55,11 @@ class ShapeFitConfig:
     n_components: int = 1
     """Gaussian components per class (>1 fits a mixture by EM; energy = max-mixture NLL)."""
 
+    group_components: bool = True
+    """When the samples carry sub-class groups (the built-in quadruped's breed archetypes),
+    one Gaussian per group of a class, weighted by its share (instead of --n-components
+    fitted by EM); classes with a single group stay one Gaussian."""
+
     gmm_max_iter: int = 200
     """EM iterations at most (mixtures)."""
 

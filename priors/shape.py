@@ -294,6 +294,24 @@ class ClassShapePrior(GaussianBank):
             raise ValueError("class_gaussian needs a single-Gaussian prior (K = 1)")
         return self._np_means[i, 0].copy(), self._np_covs[i, 0].copy()
 
+    def sample(self, name: str | int, n: int, rng: np.random.Generator) -> np.ndarray:
+        """(n,S) float64 draws from a class (its mixture: a component by weight, then its
+        Gaussian)."""
+        i = self.class_index(name)
+        w = self._np_weights[i] / self._np_weights[i].sum()
+        if np.count_nonzero(w) == 1:  # one Gaussian: the same draws as multivariate_normal
+            return rng.multivariate_normal(
+                self._np_means[i, w.argmax()], self._np_covs[i, w.argmax()], n
+            )
+        comp = rng.choice(len(w), size=n, p=w)
+        out = np.empty((n, self.dim))
+        for k in np.unique(comp):
+            sel = comp == k
+            out[sel] = rng.multivariate_normal(
+                self._np_means[i, k], self._np_covs[i, k], int(sel.sum())
+            )
+        return out
+
     def principal_axes(self, n: int) -> torch.Tensor:
         """(C,n,S) each class's ``n`` leading principal directions, scaled to one standard
         deviation (of the moment-matched single Gaussian for mixtures), largest first."""

@@ -166,8 +166,7 @@ def _render_chunk(out, idx, cname, models, class_names, size, mask_size, rng, sh
         betas = torch.as_tensor(rng.normal(0, 1.0, (b, model.num_betas)))
     elif shape_prior is not None and cname.lower() in [c.lower() for c in
                                                         shape_prior.class_names]:
-        mean, cov = shape_prior.class_gaussian(cname.lower())
-        betas = torch.as_tensor(rng.multivariate_normal(mean, cov, b))
+        betas = torch.as_tensor(shape_prior.sample(cname.lower(), b, rng))
     else:
         betas = torch.as_tensor(rng.normal(0, 1.0, (b, model.num_betas)))
     yaw = torch.as_tensor(rng.uniform(0, 2 * math.pi, b))

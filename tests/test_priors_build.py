@@ -229,3 +229,43 @@ def test_cli_table_builds_file_plot_and_report(tmp_path):
     img = cv2.imread(str(plot))
     assert img is not None and img.shape[0] > 100 and (img < 250).any()
     assert json.loads(rep.read_text())["classes"][0]["n"] == 40
+
+
+def test_group_components_one_gaussian_per_group(tmp_path):
+    """A class whose samples carry groups (breeds) gets one component per group, with the
+    group's mean and its share as weight; a class with one group stays one Gaussian; the
+    groups travel through an .npz table (``archetype`` key) and can be switched off."""
+    rng = np.random.default_rng(3)
+    s = 3
+    g_means = {"beagle": np.array([2.0, 0.0, 0.0]), "pug": np.array([-2.0, 1.0, 0.0])}
+    parts, labels, groups = [], [], []
+    for g, n in (("beagle", 300), ("pug", 100)):
+        parts.append(rng.multivariate_normal(g_means[g], 0.1 * np.eye(s), n))
+        labels += [1] * n
+        groups += [g] * n
+    parts.append(rng.multivariate_normal(np.zeros(s), np.eye(s), 200))
+    labels += [0] * 200
+    groups += ["cat"] * 200
+    path = tmp_path / "samples.npz"
+    np.savez(
+        path, betas=np.concatenate(parts), family=np.array(labels),
+        family_names=np.array(["cat", "dog"]), archetype=np.array(groups),
+    )  # fmt: skip
+    samples = read_shape_table(path)
+    assert samples.groups is not None and set(samples.groups) == {"beagle", "pug", "cat"}
+    rec, _ = fit_shape_prior(samples, ShapeFitConfig(n_folds=0))
+    save_prior(tmp_path / "p.npz", rec)
+    prior = load_shape_prior(tmp_path / "p.npz")
+    w = prior.weights.numpy()
+    np.testing.assert_allclose(w[0], [1.0, 0.0])  # cat: one group, one Gaussian
+    np.testing.assert_allclose(w[1], [0.75, 0.25])  # beagle 300, pug 100 (sorted names)
+    m = prior.means.numpy()[1]
+    np.testing.assert_allclose(m[0], g_means["beagle"], atol=0.06)
+    np.testing.assert_allclose(m[1], g_means["pug"], atol=0.1)
+    # the bimodal dog: a beagle-like shape is far likelier than under one broad Gaussian
+    one, _ = fit_shape_prior(samples, ShapeFitConfig(n_folds=0, group_components=False))
+    assert one.weights.shape[1] == 1
+    save_prior(tmp_path / "q.npz", one)
+    single = load_shape_prior(tmp_path / "q.npz")
+    x = torch.as_tensor(g_means["beagle"][None], dtype=torch.float32)
+    assert prior.nll(x, "dog") < single.nll(x, "dog") - 1.0

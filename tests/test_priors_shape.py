@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -221,6 +223,17 @@ def test_shipped_quadruped_prior_matches_the_builtin_model():
     p = prior.for_body_model(data)
     assert p.class_names == [canonical_class_name(n) for n in data.family_names]
     assert p.num_betas == data.num_betas
+    # one component per breed archetype of the generated samples, weighted by their counts
+    samples = (
+        Path(__file__).resolve().parents[1] / "bodymodels/data/demr_quadruped_family_samples.npz"
+    )
+    with np.load(samples) as z:
+        fam, arch, names = z["family"], z["archetype"].astype(str), list(z["family_names"])
+    for c, name in enumerate(names):
+        groups, counts = np.unique(arch[fam == c], return_counts=True)
+        w = p.weights[p.class_index(str(name))].numpy()
+        np.testing.assert_allclose(w[: len(groups)], counts / counts.sum(), rtol=1e-6)
+        assert np.all(w[len(groups) :] == 0)
 
 
 def test_official_smal_family_prior():
@@ -266,3 +279,21 @@ def test_principal_axes_span_the_class_covariance():
     )
     a = mix.principal_axes(2).numpy()[0]
     np.testing.assert_allclose(a.T @ a, np.cov(x.T), atol=0.02)
+
+
+def test_sample_draws_from_the_class_mixture():
+    """Mixture classes: components by weight, then their Gaussians (moments checked); a
+    single-Gaussian class gives exactly numpy's multivariate_normal draws."""
+    means = np.array([[[0.0, 0.0], [4.0, -2.0]], [[1.0, 1.0], [0.0, 0.0]]])
+    covs = np.array([[np.diag([0.5, 0.2]), np.diag([0.1, 0.3])], [np.eye(2), np.eye(2)]])
+    weights = np.array([[0.25, 0.75], [1.0, 0.0]])
+    p = ClassShapePrior(["dog", "cat"], means, covs, weights=weights, dtype=torch.float64)
+    x = p.sample("dog", 200_000, np.random.default_rng(0))
+    mean = 0.25 * means[0, 0] + 0.75 * means[0, 1]
+    np.testing.assert_allclose(x.mean(0), mean, atol=0.02)
+    a = p.principal_axes(2).numpy()[0]
+    np.testing.assert_allclose(np.cov(x.T), a.T @ a, atol=0.03)
+    y = p.sample("cat", 5, np.random.default_rng(1))
+    np.testing.assert_array_equal(
+        y, np.random.default_rng(1).multivariate_normal(means[1, 0], covs[1, 0], 5)
+    )
