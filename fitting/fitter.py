@@ -7,9 +7,11 @@ Stages, for ``B`` independent instances fitted together:
    position from the spread of the torso keypoints, then Adam on root orientation and
    translation against the torso/head keypoints. The hypotheses cover the front/back and
    left/right flips that trap single-start fitters.
-2. **Select** — a short pose+shape fit of every hypothesis; each instance keeps its lowest
-   objective.
-3. **Pose + shape** — robust keypoints, class-selective shape prior, pose and joint-limit priors.
+2. **Select** — a short pose+shape fit of every hypothesis; each instance keeps its
+   ``keep_hypotheses`` lowest objectives (optionally adding shape restarts along its class
+   prior's principal axes, ``shape_hypothesis_axes``).
+3. **Pose + shape** — robust keypoints, class-selective shape prior, pose and joint-limit
+   priors, on every kept problem; the lowest final objective wins.
 4. **Silhouette** — the same plus the negative soft IoU, for instances with a mask.
 
 Instances never interact: every term is per instance, the optimiser is elementwise
