@@ -77,7 +77,7 @@ def add_config_arguments(parser: argparse.ArgumentParser, cls: type, prefix: str
             continue
         opt = "--" + (prefix + f.name).replace("_", "-").replace(".", "-")
         dest = (prefix + f.name).replace(".", "__")
-        text = help_of(f) + " (default: %(default)s)"
+        text = help_of(f).replace("%", "%%") + " (default: %(default)s)"  # argparse formats %
         if tp is bool:
             group.add_argument(
                 opt, dest=dest, default=default, help=text, action=argparse.BooleanOptionalAction

@@ -12,6 +12,10 @@ normalised by a bbox of ~150 px and σ = 0.1, the keypoint term equals the keypo
 log-likelihood of 2 px Gaussian noise divided by ~480 (for 17 keypoints), so a Gaussian prior
 NLL of ``x²/(2s²)`` enters with weight ``1/(2 s² · 480)``: ≈1e-3 for unit-variance betas and
 ≈1e-2 for local rotations of s ≈ 0.25 rad. ``bench/bench_fit.py`` reports what they give.
+The quadruped pose prior's default is 3x that (s ≈ 0.19 rad): keypoints leave limbs' depth,
+ears and tails ambiguous, and a fit that prefers the smaller rotation picks better among those
+modes — synthetic PA-MPVPE 2.92 -> 2.84%, held-out StanfordExtra keypoints PCK@0.15
+0.65 -> 0.72 (``bench/results``). Humans keep 1e-2 (see ``pose_prior_human``).
 """
 
 from __future__ import annotations
@@ -34,7 +38,15 @@ class LossWeights:
         default=1e-3, metadata={"help": "class-selective shape prior (squared Mahalanobis)"}
     )
     pose_prior: float = field(
-        default=1e-2, metadata={"help": "pose prior (squared norm of local axis-angle, rad^2)"}
+        default=3e-2,
+        metadata={"help": "pose prior (squared norm of local axis-angle, rad^2), quadrupeds"},
+    )
+    pose_prior_human: float = field(
+        default=1e-2,
+        metadata={
+            "help": "the same for humans: 3e-2 fits synthetic people better (63 -> 60 mm) but "
+            "real COCO people worse (pseudo-label acceptance 11/14 -> 8/14)"
+        },
     )
     joint_limits: float = field(
         default=1e-2, metadata={"help": "joint-limit penalty (squared hinge, rad^2)"}

@@ -208,6 +208,8 @@ class BodyFitter:
         self.joint_limits = joint_limits
         self.dtype = model.v_template.dtype
         self._parts = part_moves(model)
+        w = self.config.weights
+        self._pose_weight = w.pose_prior_human if model.body_class == "human" else w.pose_prior
 
     # ------------------------------------------------------------------ priors
     def _shape_energy(
@@ -294,7 +296,7 @@ class BodyFitter:
             total = (
                 total
                 + w.shape_prior * terms["shape"]
-                + w.pose_prior * terms["pose"]
+                + self._pose_weight * terms["pose"]
                 + w.joint_limits * terms["limits"]
             )
         if grid is not None:

@@ -36,6 +36,7 @@ def test_every_field_has_help_and_cli_round_trip(tmp_path):
     assert cfg.holdout == ("chin", "13") and cfg.mimic is False and cfg.layout is None
     assert cfg.fit.yaw_hypotheses == 4 and cfg.fit.weights.silhouette == 0.5
     assert config_from_args(RunConfig, ap.parse_args([])) == RunConfig()
+    assert "--fit-shape-hypothesis-axes" in ap.format_help()  # help texts format (% escaped)
     save_config(tmp_path / "c.json", cfg)
     assert load_config(tmp_path / "c.json", RunConfig) == cfg
     d = json.loads((tmp_path / "c.json").read_text())

@@ -239,3 +239,21 @@ def test_shape_columns_take_the_shape_step_factor(tiny):
     assert moved_b.max() > 0 and moved_p.max() > 0
     np.testing.assert_allclose(moved_b[moved_b > 0], 3 * lr, rtol=1e-3)
     np.testing.assert_allclose(moved_p[moved_p > 0], lr, rtol=1e-3)
+
+
+def test_pose_prior_weight_follows_the_body_class(tiny):
+    """Humans take weights.pose_prior_human, every other class weights.pose_prior."""
+    from fitting.config import LossWeights
+
+    assert tiny.body_class == "human"
+    syn = make_synthetic(tiny, "coco17", 2, seed=8, masks=False)
+    runs = {}
+    for name, w in (
+        ("base", LossWeights()),
+        ("animal", LossWeights(pose_prior=5.0)),
+        ("human", LossWeights(pose_prior_human=5.0)),
+    ):
+        cfg = dataclasses.replace(FAST, weights=w)
+        runs[name] = [q.loss for q in BodyFitter(tiny, cfg).fit(syn.obs).quality]
+    assert runs["animal"] == runs["base"]
+    assert all(h > b for h, b in zip(runs["human"], runs["base"], strict=True))
