@@ -39,7 +39,8 @@ SAMPLES = {
     "coco (people)": SHARED / "mmpose_samples" / "coco" / "test_coco.json",
     "mpii (people)": SHARED / "mmpose_samples" / "mpii" / "test_mpii.json",
 }
-QUICK_FIT = FitConfig(yaw_hypotheses=4, rigid_iterations=20, select_iterations=10,
+QUICK_FIT = FitConfig(yaw_hypotheses=4, rigid_iterations=20, rigid_iterations_human=20,
+                      select_iterations=10,
                       pose_iterations=40, silhouette_iterations=20, mimic_iterations=0)
 
 

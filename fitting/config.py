@@ -117,6 +117,14 @@ class FitConfig:
     pose_iterations: int = field(
         default=130, metadata={"help": "pose+shape iterations on the chosen hypothesis"}
     )
+    max_pose_iterations_quadruped: int | None = field(
+        default=110,
+        metadata={
+            "help": "cap on pose_iterations for quadrupeds (None: no cap): they converge within "
+            "it (synthetic PA-MPVPE unchanged at 110, bench/bench_fit.py) while humans need "
+            "130 for real COCO people (bench/bench_pseudolabel.py)"
+        },
+    )
     silhouette_iterations: int = field(
         default=100, metadata={"help": "pose+shape+silhouette iterations (when a mask is given)"}
     )

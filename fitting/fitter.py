@@ -577,9 +577,12 @@ class BodyFitter:
             st.set("betas", betas.reshape(nb * per, -1))
         iters, hyp = iters[pick], top.flatten()
         tg = _take(tg, pick, len(rep))
-        tr = self._optimise(st, tg, _POSE_VARS, cfg.lr_pose, cfg.pose_iterations, ones, priors=True)
+        n_pose = cfg.pose_iterations
+        if not human and cfg.max_pose_iterations_quadruped is not None:
+            n_pose = min(n_pose, cfg.max_pose_iterations_quadruped)
+        tr = self._optimise(st, tg, _POSE_VARS, cfg.lr_pose, n_pose, ones, priors=True)
         iters += tr.iterations
-        conv = tr.converged | (tr.iterations < cfg.pose_iterations)
+        conv = tr.converged | (tr.iterations < n_pose)
         with torch.no_grad():
             e, _ = self._energy(st, tg, ones, priors=True)
         pick = torch.arange(nb) * per + e.reshape(nb, per).argmin(-1)

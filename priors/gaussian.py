@@ -155,6 +155,18 @@ class GaussianBank(nn.Module):
         z = torch.einsum("ckij,bckj->bcki", self.whiten, diff)
         return (z * z).sum(-1)
 
+    def selected_mahalanobis(self, x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+        """(B,D), (B,) class per sample -> (B,) :meth:`class_mahalanobis` of each sample's
+        own class only (cheaper than scoring every class)."""
+        self._check_x(x)
+        diff = x[:, None, :].to(self.means.dtype) - self.means[idx]  # (B,K,D)
+        z = (self.whiten[idx] @ diff[..., None])[..., 0]
+        d2 = (z * z).sum(-1)  # (B,K)
+        if self.num_components == 1:
+            return d2[:, 0]
+        best = (0.5 * d2 + self.nll_const[idx]).argmin(-1, keepdim=True)
+        return d2.gather(-1, best)[:, 0]
+
     def component_nll(self, x: torch.Tensor) -> torch.Tensor:
         """(B,D) -> (B,C,K) per-component NLL including ``-log w_k`` (inf for padding)."""
         return 0.5 * self.component_mahalanobis(x) + self.nll_const[None]

@@ -153,6 +153,14 @@ class ClassShapePrior(GaussianBank):
 
     # ------------------------------------------------------------------ energies
     def _per_class(self, betas: torch.Tensor, energy: str) -> torch.Tensor:
+        self._check_betas(betas)
+        if energy == "mahalanobis":
+            return self.class_mahalanobis(betas)
+        if energy == "nll":
+            return self.class_nll(betas)
+        raise ValueError(f"unknown energy {energy!r}; choose one of {ENERGIES}")
+
+    def _check_betas(self, betas: torch.Tensor) -> None:
         if betas.dim() != 2 or betas.shape[1] != self.num_betas:
             got = tuple(betas.shape)
             hint = (
@@ -162,11 +170,6 @@ class ClassShapePrior(GaussianBank):
                 else ""
             )
             raise ValueError(f"betas must be (B,{self.num_betas}), got {got}{hint}")
-        if energy == "mahalanobis":
-            return self.class_mahalanobis(betas)
-        if energy == "nll":
-            return self.class_nll(betas)
-        raise ValueError(f"unknown energy {energy!r}; choose one of {ENERGIES}")
 
     def energy_all(self, betas: torch.Tensor, energy: str = "mahalanobis") -> torch.Tensor:
         """(B,S) betas -> (B,C) energy under every class."""
@@ -200,10 +203,13 @@ class ClassShapePrior(GaussianBank):
         Returns:
             (B,) energy.
         """
-        per_class = self._per_class(betas, energy)  # (B,C)
         b = betas.shape[0]
         if (classes is None) == (probs is None):
             raise ValueError("give exactly one of classes= (hard) or probs= (soft selection)")
+        if probs is None and energy == "mahalanobis":  # score only each sample's own class
+            self._check_betas(betas)
+            return self.selected_mahalanobis(betas, self._indices(classes, b))
+        per_class = self._per_class(betas, energy)  # (B,C)
         if probs is not None:
             if probs.shape != (b, self.num_classes):
                 raise ValueError(

@@ -17,6 +17,7 @@ from tests.conftest import make_tiny_keypoint_model
 FAST = FitConfig(
     yaw_hypotheses=4,
     rigid_iterations=15,
+    rigid_iterations_human=15,
     select_iterations=10,
     pose_iterations=30,
     silhouette_iterations=5,
@@ -257,3 +258,16 @@ def test_pose_prior_weight_follows_the_body_class(tiny):
         runs[name] = [q.loss for q in BodyFitter(tiny, cfg).fit(syn.obs).quality]
     assert runs["animal"] == runs["base"]
     assert all(h > b for h, b in zip(runs["human"], runs["base"], strict=True))
+
+
+def test_quadruped_pose_budget_cap():
+    """max_pose_iterations_quadruped caps the pose+shape stage of quadrupeds only."""
+    model = BodyModel(make_tiny_keypoint_model(), torch.float64)
+    syn = make_synthetic(model, "coco17", 2, seed=3, masks=False)
+    base = dict(convergence_tol=0.0, silhouette_iterations=0)  # never converge: full budgets
+    cfg = dataclasses.replace(FAST, max_pose_iterations_quadruped=5, **base)
+    human = [q.iterations for q in BodyFitter(model, cfg).fit(syn.obs).quality]
+    model.body_class = "quadruped"
+    quad = [q.iterations for q in BodyFitter(model, cfg).fit(syn.obs).quality]
+    # the rigid stage differs too (rigid_iterations vs rigid_iterations_human: 15 both here)
+    assert [h - q for h, q in zip(human, quad, strict=True)] == [FAST.pose_iterations - 5] * 2

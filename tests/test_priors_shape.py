@@ -297,3 +297,23 @@ def test_sample_draws_from_the_class_mixture():
     np.testing.assert_array_equal(
         y, np.random.default_rng(1).multivariate_normal(means[1, 0], covs[1, 0], 5)
     )
+
+
+def test_hard_selection_scores_only_the_own_class_identically():
+    """forward(classes=...) computes the selected class alone; it must equal the full
+    per-class table at that class, for mixtures too (values and gradients)."""
+    rng = np.random.default_rng(5)
+    c, k, s = 3, 4, 5
+    means = rng.normal(size=(c, k, s)) * 2
+    covs = np.stack([np.stack([_spd(s, rng) for _ in range(k)]) for _ in range(c)])
+    weights = rng.uniform(0.1, 1.0, size=(c, k))
+    weights[2, 2:] = 0  # a padded class
+    p = ClassShapePrior(["cat", "dog", "horse"], means, covs, weights=weights, dtype=torch.float64)
+    x = torch.tensor(rng.normal(size=(7, s)) * 2, requires_grad=True)
+    idx = torch.tensor([0, 1, 2, 2, 1, 0, 2])
+    fast = p(x, classes=idx)
+    (g_fast,) = torch.autograd.grad(fast.sum(), x)
+    full = p.energy_all(x).gather(1, idx[:, None])[:, 0]
+    (g_full,) = torch.autograd.grad(full.sum(), x)
+    torch.testing.assert_close(fast, full)
+    torch.testing.assert_close(g_fast, g_full)

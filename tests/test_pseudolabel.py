@@ -25,7 +25,8 @@ from fitting.pseudolabel.quality import decide, shape_energy_limit
 from fitting.pseudolabel.shards import MANIFEST, ShardStore
 from priors.build import read_shape_table
 
-FAST_FIT = FitConfig(yaw_hypotheses=4, rigid_iterations=20, select_iterations=10,
+FAST_FIT = FitConfig(yaw_hypotheses=4, rigid_iterations=20, rigid_iterations_human=20,
+                     select_iterations=10,
                      pose_iterations=30, silhouette_iterations=10, mimic_iterations=0)
 
 

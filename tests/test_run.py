@@ -14,6 +14,7 @@ from tests.conftest import shared_path
 FAST_FIT = FitConfig(
     yaw_hypotheses=4,
     rigid_iterations=20,
+    rigid_iterations_human=20,
     select_iterations=10,
     pose_iterations=30,
     silhouette_iterations=10,
