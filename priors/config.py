@@ -164,7 +164,7 @@ def add_dataclass_args(parser: argparse.ArgumentParser, cls: type, prefix: str =
         tp, optional = _base_type(hints[f.name])
         flag = "--" + (prefix + f.name).replace("_", "-")
         default = f.default
-        help_text = f"{docs.get(f.name, '')} (default: {default})"
+        help_text = f"{docs.get(f.name, '')} (default: {default})".replace("%", "%%")
         if tp is bool:
             group.add_argument(
                 flag, dest=prefix + f.name, action=argparse.BooleanOptionalAction,
