@@ -83,7 +83,7 @@ def make_examples(
         if prior is not None and family is not None:
             c = prior.class_index(family)
             draw = prior.sample(c, 1, rng)[0]
-            mean = (prior.weights[c, :, None] * prior.means[c]).sum(0).double().numpy()
+            mean = prior.class_means()[c].double().numpy()
             # half the class variance about its mean: typical rather than extreme shapes
             betas = torch.as_tensor(mean + math.sqrt(0.5) * (draw - mean))[None]
         elif cls == "human":

@@ -231,7 +231,7 @@ class BodyFitter:
         betas = torch.zeros(n, self.model.num_betas, dtype=self.dtype)
         if self.shape_prior is None or cls is None:
             return betas
-        means = _class_means(self.shape_prior).to(self.dtype)  # (C,S)
+        means = self.shape_prior.class_means().to(self.dtype)  # (C,S)
         known = cls >= 0
         betas[known] = means[cls[known]]
         return betas
@@ -714,11 +714,3 @@ def _layout_names(layout: str) -> tuple[str, ...]:
     from bodymodels.layouts import get_layout
 
     return get_layout(layout).names
-
-
-def _class_means(prior) -> torch.Tensor:
-    """(C,S) mean betas per class of a ``ClassShapePrior`` (mixtures: weighted component mean)."""
-    means = prior.means
-    if means.dim() == 3:  # (C,K,S) mixture
-        means = (prior.weights[..., None] * means).sum(1)
-    return means

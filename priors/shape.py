@@ -318,15 +318,19 @@ class ClassShapePrior(GaussianBank):
             )
         return out
 
+    def _moments(self) -> tuple[np.ndarray, np.ndarray]:
+        """(C,S) mean and (C,S,S) covariance of each class (its mixture's, for mixtures)."""
+        w = self._np_weights / self._np_weights.sum(-1, keepdims=True)  # (C,K)
+        mu = self._np_means
+        mean = (w[..., None] * mu).sum(1)
+        d = mu - mean[:, None]
+        cov = (w[..., None, None] * (self._np_covs + d[..., :, None] * d[..., None, :])).sum(1)
+        return mean, cov
+
     def principal_axes(self, n: int) -> torch.Tensor:
         """(C,n,S) each class's ``n`` leading principal directions, scaled to one standard
         deviation (of the moment-matched single Gaussian for mixtures), largest first."""
-        w = self._np_weights / self._np_weights.sum(-1, keepdims=True)  # (C,K)
-        mu = self._np_means
-        mean = (w[..., None] * mu).sum(1)  # (C,S)
-        d = mu - mean[:, None]
-        cov = (w[..., None, None] * (self._np_covs + d[..., :, None] * d[..., None, :])).sum(1)
-        evals, evecs = np.linalg.eigh(cov)  # ascending
+        evals, evecs = np.linalg.eigh(self._moments()[1])  # ascending
         n = min(n, self.dim)
         axes = evecs[..., ::-1][..., :n] * np.sqrt(np.clip(evals[:, ::-1][:, :n], 0, None))[:, None]
         return torch.as_tensor(axes.transpose(0, 2, 1).copy(), dtype=self.means.dtype)
