@@ -35,12 +35,14 @@ def forward_axis(pose_root: torch.Tensor) -> torch.Tensor:
     return axis_angle_to_matrix(pose_root)[..., :, 2]
 
 
-def recovery(spec: str, layout: str, cases: int, batch: int, cfg: FitConfig, lines: list[str]):
+def recovery(
+    spec: str, layout: str, cases: int, batch: int, cfg: FitConfig, lines: list[str], seed: int = 0
+):
     model = BodyModel(load_model(spec), torch.float32)
     shape_prior, limits = default_priors(model)
     fitter = BodyFitter(model, cfg, shape_prior, limits)
     ious, pa, pa14, flips, kp_err, t_total = [], [], [], [], [], 0.0
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(seed)
     for k, start in enumerate(range(0, cases, batch)):
         n = min(batch, cases - start)
         cls, betas = None, None
@@ -51,7 +53,7 @@ def recovery(spec: str, layout: str, cases: int, batch: int, cfg: FitConfig, lin
             model,
             layout,
             n,
-            seed=1000 + start,
+            seed=1000 + 7919 * seed + start,  # seed 0: the reference case set
             noise_px=2.0,
             masks=True,
             class_index=cls,
@@ -218,6 +220,9 @@ def time_split(spec: str, layout: str, cfg: FitConfig, lines: list[str]) -> None
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--cases", type=int, default=100)
+    ap.add_argument(
+        "--seed", type=int, default=0, help="case set (0: the reference; others to cross-check)"
+    )
     ap.add_argument("--batch", type=int, default=50)
     ap.add_argument("--quick", action="store_true", help="20 cases, no profile")
     ap.add_argument("--threads", type=int, default=1, help="torch threads (default: %(default)s)")
@@ -229,13 +234,17 @@ def main() -> None:
     stamp = datetime.now(UTC).isoformat(timespec="seconds")
     lines = [
         f"# {stamp} {platform.machine()} threads={torch.get_num_threads()} "
-        f"torch={torch.__version__} config=defaults"
+        f"torch={torch.__version__} config=defaults case-set={args.seed}"
     ]
     cases = 20 if args.quick else args.cases
     if not args.speed_only:
-        recovery("builtin_quadruped", "stanford_extra24", cases, args.batch, cfg, lines)
-        recovery("builtin_human", "coco17", cases, args.batch, cfg, lines)
-        recovery("builtin_human", "body25", cases, args.batch, cfg, lines)  # + feet and ears
+        # BODY-25 adds feet and ears to COCO-17
+        for spec, layout in (
+            ("builtin_quadruped", "stanford_extra24"),
+            ("builtin_human", "coco17"),
+            ("builtin_human", "body25"),
+        ):
+            recovery(spec, layout, cases, args.batch, cfg, lines, args.seed)
     if not (args.quick or args.recovery_only):
         specs = (("builtin_quadruped", "stanford_extra24"), ("builtin_human", "coco17"))
         for spec, layout in specs:
