@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from timing import time_fn  # bench/timing.py (this folder is on sys.path when run)
 
 from bodymodels import BodyModel, load_model
 from bodymodels.rotations import axis_angle_to_matrix
@@ -126,15 +127,6 @@ def speed(spec: str, layout: str, cfg: FitConfig, lines: list[str]):
     lines.append(f"{spec} profile (keypoints+silhouette, 1 image):\n{table}")
 
 
-def _per_call(fn, reps: int = 20) -> float:
-    """Mean seconds per call of ``fn`` (after one warm-up call)."""
-    fn()
-    t0 = time.perf_counter()
-    for _ in range(reps):
-        fn()
-    return (time.perf_counter() - t0) / reps
-
-
 def time_split(spec: str, layout: str, cfg: FitConfig, lines: list[str]) -> None:
     """Where the time of a one-image keypoints+silhouette fit goes.
 
@@ -188,7 +180,7 @@ def time_split(spec: str, layout: str, cfg: FitConfig, lines: list[str]) -> None
                 model(st.betas, st.rotations(), st.transl()).vertices.sum().backward()
 
         if not sg["rigid"]:  # the rigid stage never calls the body model per iteration
-            cost["body model"] += it * _per_call(body)
+            cost["body model"] += it * time_fn(body)
         if grid is not None:
             with torch.no_grad():
                 verts = model(st.betas, st.rotations(), st.transl()).vertices
@@ -199,11 +191,11 @@ def time_split(spec: str, layout: str, cfg: FitConfig, lines: list[str]) -> None
                 e = silhouette_term(vpx, depth, model.faces, grid, cfg.silhouette_sigma)
                 e.sum().backward()
 
-            cost["renderer"] += it * _per_call(render)
+            cost["renderer"] += it * time_fn(render)
         x.grad = torch.randn_like(x)
         opt = BatchedAdam([x], [cfg.lr_pose])
         active = torch.ones(x.shape[0], dtype=torch.bool)
-        cost["optimiser"] += it * _per_call(lambda opt=opt, active=active: opt.step(active))
+        cost["optimiser"] += it * time_fn(lambda opt=opt, active=active: opt.step(active))
     other = total - sum(cost.values())
     parts = ", ".join(f"{k} {v:.3f} s ({v / total * 100:.0f}%)" for k, v in cost.items())
     stage_desc = "; ".join(

@@ -6,21 +6,13 @@ Usage: python bench/bench_lbs.py   (appends to bench/results/lbs.txt)
 from __future__ import annotations
 
 import platform
-import time
 from datetime import UTC, datetime
 from pathlib import Path
 
 import torch
+from timing import time_fn  # bench/timing.py (this folder is on sys.path when run)
 
 from bodymodels import BodyModel, ModelNotFoundError, load_model
-
-
-def time_fn(fn, repeats: int = 20) -> float:
-    fn()
-    t0 = time.perf_counter()
-    for _ in range(repeats):
-        fn()
-    return (time.perf_counter() - t0) / repeats
 
 
 def main() -> None:

@@ -503,7 +503,7 @@ def _heldout(
         tot_c = tot_p = 0.0
         try:
             for train, test in kfold_indices(n, k, cfg.seed):
-                gc = None if g_by_class is None or g_by_class[ci] is None else g_by_class[ci]
+                gc = g_by_class[ci] if g_by_class else None
                 fc = _fit_class(
                     xc[train], cfg, f"{names[ci]} (fold)", None if gc is None else gc[train]
                 )
