@@ -1,6 +1,7 @@
 """Typed dataclass configs as the single source of truth for command-line options.
 
-Each config field carries its help text in ``field(metadata={"help": ...})``. From that,
+Each config field carries its help text, either in ``field(metadata={"help": ...})`` or as a
+field docstring (the string literal right under the field, as in ``priors.config``). From that,
 :func:`add_config_arguments` builds argparse options (``--field-name``, defaults shown in
 ``--help``), :func:`config_from_args` reads them back, and :func:`save_config` /
 :func:`load_config` round-trip a config through JSON so a run can be repeated.
@@ -12,10 +13,14 @@ Supported field types: ``bool``, ``int``, ``float``, ``str``, ``Optional`` of th
 from __future__ import annotations
 
 import argparse
+import ast
 import dataclasses
+import inspect
 import json
+import textwrap
 import types
 import typing
+from functools import cache
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -28,14 +33,44 @@ __all__ = [
     "save_config",
     "load_config",
     "help_of",
+    "field_docs",
 ]
 
 T = TypeVar("T")
 
 
-def help_of(f: dataclasses.Field) -> str:
-    """The help text of a config field (its ``metadata['help']``)."""
-    return str(f.metadata.get("help", ""))
+@cache
+def field_docs(cls: type) -> dict[str, str]:
+    """Field name -> its docstring (the string literal right after the field) of a dataclass,
+    whitespace collapsed; fields of base dataclasses included."""
+    docs: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):
+        if not dataclasses.is_dataclass(klass):
+            continue
+        try:
+            src = textwrap.dedent(inspect.getsource(klass))
+        except (OSError, TypeError):
+            continue
+        body = ast.parse(src).body[0].body  # type: ignore[attr-defined]
+        for node, nxt in zip(body, body[1:], strict=False):
+            if (
+                isinstance(node, ast.AnnAssign)
+                and isinstance(node.target, ast.Name)
+                and isinstance(nxt, ast.Expr)
+                and isinstance(nxt.value, ast.Constant)
+                and isinstance(nxt.value.value, str)
+            ):
+                docs[node.target.id] = " ".join(nxt.value.value.split())
+    return docs
+
+
+def help_of(f: dataclasses.Field, cls: type | None = None) -> str:
+    """The help text of a config field: its ``metadata['help']``, else (given the dataclass
+    ``cls``) the field's docstring."""
+    text = f.metadata.get("help")
+    if text is None and cls is not None:
+        text = field_docs(cls).get(f.name)
+    return str(text or "")
 
 
 def _base_type(tp: Any) -> tuple[Any, bool]:
@@ -77,7 +112,7 @@ def add_config_arguments(parser: argparse.ArgumentParser, cls: type, prefix: str
             continue
         opt = "--" + (prefix + f.name).replace("_", "-").replace(".", "-")
         dest = (prefix + f.name).replace(".", "__")
-        text = help_of(f).replace("%", "%%") + " (default: %(default)s)"  # argparse formats %
+        text = help_of(f, cls).replace("%", "%%") + " (default: %(default)s)"  # argparse formats %
         if tp is bool:
             group.add_argument(
                 opt, dest=dest, default=default, help=text, action=argparse.BooleanOptionalAction

@@ -1,27 +1,16 @@
-"""Typed configs of the prior builders, and an argparse bridge that takes its defaults and help
-texts from them (each field's docstring — the string literal under it — is its ``--help``).
+"""Typed configs of the prior builders. Each field's docstring (the string literal under it) is
+its ``--help``: ``bodymodels.config.add_config_arguments`` builds the command-line options.
 """
 
 from __future__ import annotations
 
-import argparse
-import ast
-import dataclasses
-import inspect
-import textwrap
-import types
-import typing
 from dataclasses import dataclass
-from functools import cache
 
 __all__ = [
     "ShapeFitConfig",
     "TableConfig",
     "FitResultsConfig",
     "RegistrationConfig",
-    "field_docs",
-    "add_dataclass_args",
-    "dataclass_from_args",
 ]
 
 
@@ -120,63 +109,3 @@ class RegistrationConfig:
 
     float64: bool = True
     """Register in float64 (more accurate; float32 is faster)."""
-
-
-# ---------------------------------------------------------------------- argparse bridge
-@cache
-def field_docs(cls: type) -> dict[str, str]:
-    """Field name -> its docstring (the string literal right after the field) of a dataclass."""
-    docs: dict[str, str] = {}
-    for klass in reversed(cls.__mro__):
-        if not dataclasses.is_dataclass(klass):
-            continue
-        try:
-            src = textwrap.dedent(inspect.getsource(klass))
-        except (OSError, TypeError):
-            continue
-        body = ast.parse(src).body[0].body  # type: ignore[attr-defined]
-        for node, nxt in zip(body, body[1:], strict=False):
-            if (
-                isinstance(node, ast.AnnAssign)
-                and isinstance(node.target, ast.Name)
-                and isinstance(nxt, ast.Expr)
-                and isinstance(nxt.value, ast.Constant)
-                and isinstance(nxt.value.value, str)
-            ):
-                docs[node.target.id] = " ".join(nxt.value.value.split())
-    return docs
-
-
-def _base_type(tp: typing.Any) -> tuple[type, bool]:
-    """(scalar type, optional?) of an annotation like ``float | None``."""
-    if isinstance(tp, types.UnionType) or typing.get_origin(tp) is typing.Union:
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
-        return args[0], True
-    return tp, False
-
-
-def add_dataclass_args(parser: argparse.ArgumentParser, cls: type, prefix: str = "") -> None:
-    """Add one ``--option`` per field of dataclass ``cls`` (defaults and help from the class)."""
-    hints = typing.get_type_hints(cls)
-    docs = field_docs(cls)
-    group = parser.add_argument_group(cls.__name__, (cls.__doc__ or "").strip().splitlines()[0])
-    for f in dataclasses.fields(cls):
-        tp, optional = _base_type(hints[f.name])
-        flag = "--" + (prefix + f.name).replace("_", "-")
-        default = f.default
-        help_text = f"{docs.get(f.name, '')} (default: {default})".replace("%", "%%")
-        if tp is bool:
-            group.add_argument(
-                flag, dest=prefix + f.name, action=argparse.BooleanOptionalAction,
-                default=default, help=help_text,
-            )  # fmt: skip
-        else:
-            group.add_argument(
-                flag, dest=prefix + f.name, type=tp, default=default, help=help_text,
-                metavar=tp.__name__.upper() + ("?" if optional else ""),
-            )  # fmt: skip
-
-
-def dataclass_from_args(cls: type, ns: argparse.Namespace, prefix: str = ""):
-    """Instantiate ``cls`` from the parsed options added by :func:`add_dataclass_args`."""
-    return cls(**{f.name: getattr(ns, prefix + f.name) for f in dataclasses.fields(cls)})

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import subprocess
 import sys
@@ -11,6 +12,7 @@ import numpy as np
 import pytest
 import torch
 
+from bodymodels.config import add_config_arguments, config_from_args, field_docs
 from bodymodels.model import BodyModel
 from priors.build import (
     ShapeSamples,
@@ -19,7 +21,7 @@ from priors.build import (
     samples_from_fit_results,
     samples_from_meshes,
 )
-from priors.config import FitResultsConfig, RegistrationConfig, ShapeFitConfig, field_docs
+from priors.config import FitResultsConfig, RegistrationConfig, ShapeFitConfig
 from priors.estimate import InsufficientSamplesError
 from priors.io import load_prior_record, load_shape_prior, save_prior
 from priors.register import procrustes
@@ -206,6 +208,21 @@ def test_field_docs_feed_the_cli():
     docs = field_docs(ShapeFitConfig)
     assert set(docs) == {f for f in ShapeFitConfig.__dataclass_fields__}
     assert "Ledoit-Wolf" in docs["shrinkage"]
+    # the one CLI builder takes docstring help and round-trips the values, Optional included
+    ap = argparse.ArgumentParser()
+    add_config_arguments(ap, ShapeFitConfig)
+    assert "Ledoit-Wolf optimal intensity" in " ".join(ap.format_help().split())
+    cfg = config_from_args(
+        ShapeFitConfig, ap.parse_args(["--trim-quantile", "0.99", "--no-group-components"])
+    )
+    assert cfg == ShapeFitConfig(trim_quantile=0.99, group_components=False)
+    assert config_from_args(ShapeFitConfig, ap.parse_args([])) == ShapeFitConfig()
+    ap2 = argparse.ArgumentParser()
+    add_config_arguments(ap2, ShapeFitConfig)
+    assert (
+        config_from_args(ShapeFitConfig, ap2.parse_args(["--trim-quantile", "none"])).trim_quantile
+        is None
+    )
 
 
 def test_cli_table_builds_file_plot_and_report(tmp_path):
