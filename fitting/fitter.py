@@ -227,6 +227,23 @@ class BodyFitter:
             e = torch.where(known, e, e_all.min(-1).values)
         return e
 
+    def _moment_mahalanobis(self, betas: torch.Tensor, tg: dict) -> torch.Tensor:
+        """(nb,) :meth:`ClassShapePrior.moment_mahalanobis` of each instance's class: the given
+        one, the most probable with class probabilities, the nearest when unknown."""
+        if self.shape_prior is None:
+            return torch.full((betas.shape[0],), float("nan"), dtype=torch.float64)
+        if tg["class_probs"] is not None:
+            idx = tg["class_probs"].argmax(-1)
+        elif tg["class_index"] is not None:
+            idx = tg["class_index"]
+        else:
+            idx = torch.full((betas.shape[0],), -1, dtype=torch.long, device=betas.device)
+        idx = idx.clone()
+        unknown = idx < 0
+        if unknown.any():
+            idx[unknown] = self.shape_prior.energy_all(betas[unknown]).argmin(-1)
+        return self.shape_prior.moment_mahalanobis(betas, idx).double().cpu()
+
     def _initial_betas(self, cls: torch.Tensor | None, n: int) -> torch.Tensor:
         betas = torch.zeros(n, self.model.num_betas, dtype=self.dtype)
         if self.shape_prior is None or cls is None:
@@ -634,6 +651,7 @@ class BodyFitter:
                 focal=st.focal,
             )
             e, terms = self._energy(st, tg, ones, priors=True)
+            maha = self._moment_mahalanobis(st.betas, tg)
             ious = torch.full((nb,), float("nan"), dtype=torch.float64, device="cpu")
             if grid is not None:
                 sidx = torch.nonzero(has_mask).flatten()
@@ -651,6 +669,7 @@ class BodyFitter:
                 status="ok",
                 iou=float(ious[k]),
                 shape_energy=float(terms["shape"][k]),
+                shape_mahalanobis=float(maha[k]),
                 pose_energy=float(terms["pose"][k]),
                 limit_energy=float(terms["limits"][k]),
                 loss=float(e[k]),

@@ -133,7 +133,12 @@ class FitQuality:
         kp_err_px: mean pixel error over evaluated keypoints.
         kp_err_norm: ``kp_err_px`` divided by the bbox size (max side).
         iou: silhouette IoU against the mask (NaN without a mask).
-        shape_energy: class-selective shape prior energy (squared Mahalanobis).
+        shape_energy: class-selective shape prior energy (squared Mahalanobis; for a mixture
+            prior, to the nearest component).
+        shape_mahalanobis: squared Mahalanobis distance of the betas from the class as a
+            whole (a mixture's moment-matched Gaussian; equal to ``shape_energy`` for
+            single-Gaussian classes; NaN without a class prior): its mean over the class's draws
+            is S, and pseudo-labels test it against a chi-square(S) quantile.
         pose_energy: pose prior energy.
         limit_energy: joint-limit penalty.
         loss: final objective value.
@@ -148,6 +153,7 @@ class FitQuality:
     kp_err_norm: float = float("nan")
     iou: float = float("nan")
     shape_energy: float = float("nan")
+    shape_mahalanobis: float = float("nan")
     pose_energy: float = float("nan")
     limit_energy: float = float("nan")
     loss: float = float("nan")

@@ -327,6 +327,26 @@ class ClassShapePrior(GaussianBank):
         cov = (w[..., None, None] * (self._np_covs + d[..., :, None] * d[..., None, :])).sum(1)
         return mean, cov
 
+    def moment_mahalanobis(self, betas: torch.Tensor, classes) -> torch.Tensor:
+        """(B,S) betas -> (B,) squared Mahalanobis distance from each sample's class as a whole:
+        its single Gaussian, or for a mixture the moment-matched Gaussian (the mixture's mean
+        and covariance). Its mean over the class's draws is S (exactly chi-square(S) for a
+        single Gaussian), and unlike the max-mixture energy (distance to the *nearest*
+        component) it stays small for shapes between components — e.g. a real dog between two
+        breed archetypes — so it suits plausibility tests. Not differentiable (quality
+        records, not objectives).
+
+        Args:
+            betas: (B,S) shape parameters.
+            classes: as in :meth:`forward` (indices, one name/index, or a list).
+        """
+        self._check_betas(betas)
+        idx = self._indices(classes, betas.shape[0]).cpu().numpy()
+        mean, cov = self._moments()
+        d = betas.detach().cpu().double().numpy() - mean[idx]  # (B,S)
+        sol = np.linalg.solve(cov[idx], d[..., None])[..., 0]
+        return torch.as_tensor((d * sol).sum(-1), dtype=betas.dtype, device=betas.device)
+
     def principal_axes(self, n: int) -> torch.Tensor:
         """(C,n,S) each class's ``n`` leading principal directions, scaled to one standard
         deviation (of the moment-matched single Gaussian for mixtures), largest first."""

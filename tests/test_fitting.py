@@ -209,6 +209,27 @@ def test_shape_restart_offsets_follow_the_class_prior(tiny):
     torch.testing.assert_close(none[0, :2], 1.5 * torch.eye(s, dtype=torch.float64)[:2])
 
 
+def test_quality_records_the_distance_from_the_whole_class(tiny):
+    """shape_energy is the prior's term (nearest component of a mixture); shape_mahalanobis is
+    the distance from the class's moment-matched Gaussian, equal to it for a single Gaussian."""
+    from priors.shape import ClassShapePrior
+
+    s = tiny.num_betas
+    rng = np.random.default_rng(1)
+    means = rng.normal(size=(2, 2, s))
+    covs = np.stack([np.stack([np.eye(s) * 0.3, np.eye(s) * 0.5]) for _ in range(2)])
+    mix = ClassShapePrior(["cat", "dog"], means, covs, weights=np.array([[0.5, 0.5], [1, 0]]))
+    syn = make_synthetic(tiny, "coco17", 2, seed=3, masks=False)
+    obs = dataclasses.replace(syn.obs, class_index=torch.tensor([0, 1]))
+    out = BodyFitter(tiny, dataclasses.replace(FAST, silhouette_iterations=0), mix).fit(obs)
+    b = out.params.betas
+    for k, q in enumerate(out.quality):
+        want = mix.moment_mahalanobis(b[k : k + 1], k).item()
+        assert q.shape_mahalanobis == pytest.approx(want, rel=1e-6)
+    assert out.quality[1].shape_mahalanobis == pytest.approx(out.quality[1].shape_energy, rel=1e-6)
+    assert np.isnan(BodyFitter(tiny, FAST).fit(syn.obs).quality[0].shape_mahalanobis)
+
+
 def test_shape_columns_take_the_shape_step_factor(tiny):
     """Adam's first step moves every free element by its step size: betas by
     shape_step_factor times the stage's step, rotations by the step itself."""

@@ -317,3 +317,23 @@ def test_hard_selection_scores_only_the_own_class_identically():
     (g_full,) = torch.autograd.grad(full.sum(), x)
     torch.testing.assert_close(fast, full)
     torch.testing.assert_close(g_fast, g_full)
+
+
+def test_moment_mahalanobis_is_chi_square_for_class_draws():
+    """Single Gaussians: equal to the prior's Mahalanobis energy. Mixtures: the moment-matched
+    Gaussian's distance, whose mean over the class's draws is S (as chi-square(S)'s), and which
+    stays small between components, where the nearest-component energy is large."""
+    p = _prior(c=2, s=4, seed=7)
+    b = torch.randn(6, 4, dtype=torch.float64)
+    cls = torch.tensor([0, 1, 0, 1, 1, 0])
+    torch.testing.assert_close(p.moment_mahalanobis(b, cls), p.mahalanobis(b, cls))
+    s = 3
+    means = np.array([[[0.0, 0.0, 0.0], [5.0, -3.0, 1.0]]])
+    covs = np.array([[np.diag([0.5, 0.2, 1.0]), np.diag([0.1, 0.4, 0.3])]])
+    mix = ClassShapePrior(["dog"], means, covs, weights=np.array([[0.4, 0.6]]))
+    x = torch.as_tensor(mix.sample("dog", 100_000, np.random.default_rng(2)))
+    d = mix.moment_mahalanobis(x, "dog")
+    assert abs(d.mean().item() - s) < 0.03 * s
+    # a point between the two components is far from both, but inside the class as a whole
+    mid = torch.tensor([[2.5, -1.5, 0.5]], dtype=torch.float64)
+    assert mix.mahalanobis(mid, "dog").item() > 15 > mix.moment_mahalanobis(mid, "dog").item()

@@ -97,6 +97,11 @@ def test_decide_thresholds_and_reasons():
     assert 44 < lim < 46
     assert decide("ok", "", {**good, "shape_energy": lim - 1}, 20, th2)[0]
     assert not decide("ok", "", {**good, "shape_energy": lim + 1}, 20, th2)[0]
+    # with a mixture prior the test uses the distance from the class as a whole
+    mixed = {**good, "shape_energy": lim + 10, "shape_mahalanobis": lim - 1}
+    assert decide("ok", "", mixed, 20, th2)[0]
+    acc, why = decide("ok", "", {**mixed, "shape_mahalanobis": lim + 1}, 20, th2)
+    assert not acc and why.startswith("shape_mahalanobis")
 
 
 # ---------------------------------------------------------------------- protocol
@@ -163,7 +168,7 @@ def test_pseudo_label_outputs_resume_and_export(dogs, tmp_path):
     assert sorted(r["id"] for r in recs) == [f"dog{k:03d}" for k in range(5)]
     for r in recs:
         assert {"id", "status", "accepted", "reason", "shard", "kp_err_norm", "iou",
-                "shape_energy", "disagreement"} <= set(r)
+                "shape_energy", "shape_mahalanobis", "disagreement"} <= set(r)
         assert r["disagreement"] is None  # NaN: no initializer
         if r["status"] == "ok":
             assert (out / r["shard"]).is_file()

@@ -27,8 +27,9 @@ class QualityThresholds:
         "help": "smallest silhouette IoU of the fitted mesh against the mask (only instances "
                 "with a mask)"})
     max_shape_energy: float | None = field(default=None, metadata={
-        "help": "largest shape-prior energy (squared Mahalanobis distance of the betas); unset: "
-                "the chi-square 0.999 quantile with S (number of betas) degrees of freedom"})
+        "help": "largest squared Mahalanobis distance of the betas from their class (a mixture "
+                "prior's moment-matched Gaussian: quality field shape_mahalanobis); unset: the "
+                "chi-square 0.999 quantile with S (number of betas) degrees of freedom"})
     min_visible_keypoints: int = field(default=8, metadata={
         "help": "fewest labelled keypoints the fit used"})
     max_disagreement: float | None = field(default=None, metadata={

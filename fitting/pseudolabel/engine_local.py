@@ -161,8 +161,8 @@ class LabelJob(FitJob):
         defined = self.models[inst.body_class].keypoint_defined(obs.layout).bool()
         vis = (obs.confidence[k] > 0) & defined
         quality = {f: getattr(q, f) for f in ("kp_err_px", "kp_err_norm", "iou", "shape_energy",
-                                             "pose_energy", "limit_energy", "loss", "iterations",
-                                             "hypothesis")}
+                                             "shape_mahalanobis", "pose_energy", "limit_energy",
+                                             "loss", "iterations", "hypothesis")}
         quality["converged"] = float(bool(q.converged))
         quality["has_mask"] = obs.masks[k] is not None
         quality["visible_keypoints"] = int(vis.sum())

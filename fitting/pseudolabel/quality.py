@@ -15,7 +15,8 @@ from fitting.pseudolabel.config import QualityThresholds
 __all__ = ["QUALITY_FIELDS", "decide", "shape_energy_limit"]
 
 #: Per-label quality fields (floats; NaN where unknown) stored in shards and the manifest.
-QUALITY_FIELDS = ("kp_err_px", "kp_err_norm", "iou", "shape_energy", "pose_energy",
+QUALITY_FIELDS = ("kp_err_px", "kp_err_norm", "iou", "shape_energy", "shape_mahalanobis",
+                  "pose_energy",
                   "limit_energy", "loss", "disagreement", "visible_keypoints", "iterations",
                   "hypothesis", "converged", "has_mask")
 
@@ -60,9 +61,13 @@ def decide(status: str, fit_reason: str, quality: dict, num_betas: int,
             why.append(f"iou {iou if _finite(iou) else float('nan'):.3g} < {th.min_iou:g}")
     limit = th.max_shape_energy if th.max_shape_energy is not None \
         else shape_energy_limit(num_betas)
-    e = quality.get("shape_energy")
+    # the distance from the class as a whole (chi-square for its members, also with a mixture
+    # prior); records without it (a shape prior-less fit, older shards) fall back to the energy
+    name, e = "shape_mahalanobis", quality.get("shape_mahalanobis")
+    if not _finite(e):
+        name, e = "shape_energy", quality.get("shape_energy")
     if _finite(e) and e > limit:
-        why.append(f"shape_energy {e:.3g} > {limit:.3g}")
+        why.append(f"{name} {e:.3g} > {limit:.3g}")
     d = quality.get("disagreement")
     if th.max_disagreement is not None and _finite(d) and d > th.max_disagreement:
         why.append(f"disagreement {d:.3g} > {th.max_disagreement:g}")

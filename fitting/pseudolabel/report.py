@@ -30,7 +30,7 @@ __all__ = ["write_report", "draw_histograms", "draw_contact_sheet"]
 
 log = logging.getLogger(__name__)
 
-_HIST_FIELDS = ("kp_err_norm", "iou", "shape_energy", "disagreement")
+_HIST_FIELDS = ("kp_err_norm", "iou", "shape_mahalanobis", "disagreement")
 _GREEN, _RED, _INK = (60, 170, 60), (50, 50, 210), (30, 30, 30)  # BGR
 
 
@@ -60,7 +60,7 @@ def _thresholds(cfg: PseudoLabelConfig) -> dict:
     """Threshold line per histogram (the default shape-energy limit depends on S: no line)."""
     th = cfg.quality
     return {"kp_err_norm": th.max_kp_err_norm, "iou": th.min_iou,
-            "shape_energy": th.max_shape_energy, "disagreement": th.max_disagreement}
+            "shape_mahalanobis": th.max_shape_energy, "disagreement": th.max_disagreement}
 
 
 def write_report(out_dir: str | Path, cfg: PseudoLabelConfig,
