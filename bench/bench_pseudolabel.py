@@ -28,7 +28,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from fitting.config import FitConfig  # noqa: E402
+from fitting.config import ClassSettings, FitConfig  # noqa: E402
 from fitting.pseudolabel import PseudoLabelConfig, pseudo_label  # noqa: E402
 
 SHARED = ROOT.parent / "shared" / "data"
@@ -39,9 +39,11 @@ SAMPLES = {
     "coco (people)": SHARED / "mmpose_samples" / "coco" / "test_coco.json",
     "mpii (people)": SHARED / "mmpose_samples" / "mpii" / "test_mpii.json",
 }
-QUICK_FIT = FitConfig(yaw_hypotheses=4, rigid_iterations=20, rigid_iterations_human=20,
-                      select_iterations=10,
-                      pose_iterations=40, silhouette_iterations=20, mimic_iterations=0)
+QUICK_FIT = FitConfig(yaw_hypotheses=4, select_iterations=10, silhouette_iterations=20,
+                      mimic_iterations=0,
+                      human=ClassSettings(rigid_iterations=20, keep_hypotheses=1,
+                                          pose_iterations=40, pose_prior=1e-2),
+                      quadruped=ClassSettings(rigid_iterations=20, pose_iterations=40))
 
 
 def repeated_stanford(path: Path, repeat: int, tmp: Path) -> Path:

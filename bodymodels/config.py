@@ -100,15 +100,38 @@ def _parser_for(tp: Any):
     return base
 
 
-def add_config_arguments(parser: argparse.ArgumentParser, cls: type, prefix: str = "") -> None:
-    """Add one ``--option`` per field of dataclass ``cls`` (nested dataclasses get a prefix)."""
+def add_config_arguments(
+    parser: argparse.ArgumentParser,
+    cls: type,
+    prefix: str = "",
+    defaults: Any | None = None,
+    description: str | None = None,
+) -> None:
+    """Add one ``--option`` per field of dataclass ``cls`` (nested dataclasses get a prefix).
+
+    Args:
+        parser: the parser to extend (one argument group per dataclass).
+        cls: the config dataclass.
+        prefix: dotted prefix of the options (nested configs: ``"fit.human."``).
+        defaults: an instance whose values are the defaults (else the fields' own defaults);
+            nested configs take theirs from it, so two fields of one nested type can default
+            differently (e.g. per body class).
+        description: the group's description (else the first line of the class docstring).
+    """
     hints = typing.get_type_hints(cls)
-    group = parser.add_argument_group(cls.__name__, (cls.__doc__ or "").strip().split("\n")[0])
+    title = cls.__name__ + (f" ({prefix.rstrip('.').replace('.', '-')})" if prefix else "")
+    doc = description if description is not None else (cls.__doc__ or "").strip().split("\n")[0]
+    group = parser.add_argument_group(title, doc)
     for f in dataclasses.fields(cls):
         tp = hints[f.name]
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        if defaults is not None:
+            default = getattr(defaults, f.name)
+        elif f.default is not dataclasses.MISSING:
+            default = f.default
+        else:
+            default = f.default_factory()
         if dataclasses.is_dataclass(tp):
-            add_config_arguments(parser, tp, prefix=f"{prefix}{f.name}.")
+            add_config_arguments(parser, tp, f"{prefix}{f.name}.", default, help_of(f, cls) or None)
             continue
         opt = "--" + (prefix + f.name).replace("_", "-").replace(".", "-")
         dest = (prefix + f.name).replace(".", "__")

@@ -12,22 +12,24 @@ normalised by a bbox of ~150 px and σ = 0.1, the keypoint term equals the keypo
 log-likelihood of 2 px Gaussian noise divided by ~480 (for 17 keypoints), so a Gaussian prior
 NLL of ``x²/(2s²)`` enters with weight ``1/(2 s² · 480)``: ≈1e-3 for unit-variance betas and
 ≈1e-2 for local rotations of s ≈ 0.25 rad. ``bench/bench_fit.py`` reports what they give.
-The quadruped pose prior's default is 3x that (s ≈ 0.19 rad): keypoints leave limbs' depth,
-ears and tails ambiguous, and a fit that prefers the smaller rotation picks better among those
-modes — synthetic PA-MPVPE 2.92 -> 2.84%, held-out StanfordExtra keypoints PCK@0.15
-0.65 -> 0.72 (``bench/results``). Humans keep 1e-2 (see ``pose_prior_human``).
+The quadruped pose prior's default (``ClassSettings.pose_prior``) is 3x that (s ≈ 0.19 rad):
+keypoints leave limbs' depth, ears and tails ambiguous, and a fit that prefers the smaller
+rotation picks better among those modes — synthetic PA-MPVPE 2.92 -> 2.84%, held-out
+StanfordExtra keypoints PCK@0.15 0.65 -> 0.72 (``bench/results``). Humans keep 1e-2 (see
+``FitConfig.human``).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-__all__ = ["FitConfig", "LossWeights"]
+__all__ = ["ClassSettings", "FitConfig", "LossWeights"]
 
 
 @dataclass
 class LossWeights:
-    """Weights of the objective terms (dimensionless; see module docstring)."""
+    """Weights of the objective terms (dimensionless; see module docstring). The pose prior's
+    weight differs by body class: :attr:`ClassSettings.pose_prior`."""
 
     keypoints: float = field(default=1.0, metadata={"help": "full-keypoint reprojection term"})
     subkeypoints: float = field(
@@ -36,17 +38,6 @@ class LossWeights:
     silhouette: float = field(default=1.0, metadata={"help": "silhouette negative IoU"})
     shape_prior: float = field(
         default=1e-3, metadata={"help": "class-selective shape prior (squared Mahalanobis)"}
-    )
-    pose_prior: float = field(
-        default=3e-2,
-        metadata={"help": "pose prior (squared norm of local axis-angle, rad^2), quadrupeds"},
-    )
-    pose_prior_human: float = field(
-        default=1e-2,
-        metadata={
-            "help": "the same for humans: 3e-2 fits synthetic people better (63 -> 60 mm) but "
-            "real COCO people worse (pseudo-label acceptance 11/14 -> 8/14)"
-        },
     )
     joint_limits: float = field(
         default=1e-2, metadata={"help": "joint-limit penalty (squared hinge, rad^2)"}
@@ -57,10 +48,60 @@ class LossWeights:
 
 
 @dataclass
+class ClassSettings:
+    """Schedule and prior settings that differ between body classes (``FitConfig.human``,
+    ``FitConfig.quadruped``; the defaults here are the quadruped's)."""
+
+    rigid_iterations: int = field(
+        default=10, metadata={"help": "iterations of the rigid stage (orientation, translation)"}
+    )
+    keep_hypotheses: int = field(
+        default=2,
+        metadata={
+            "help": "hypotheses per instance carried from the selection through the pose+shape "
+            "stage, the lowest final objective winning"
+        },
+    )
+    pose_iterations: int = field(
+        default=110, metadata={"help": "pose+shape iterations on the kept hypotheses"}
+    )
+    pose_prior: float = field(
+        default=3e-2,
+        metadata={"help": "pose prior weight (squared norm of local axis-angle, rad^2)"},
+    )
+
+
+def _human_settings() -> ClassSettings:
+    return ClassSettings(
+        rigid_iterations=40, keep_hypotheses=1, pose_iterations=130, pose_prior=1e-2
+    )
+
+
+@dataclass
 class FitConfig:
     """Fitter schedule and options."""
 
     weights: LossWeights = field(default_factory=LossWeights)
+    quadruped: ClassSettings = field(
+        default_factory=ClassSettings,
+        metadata={
+            "help": "quadrupeds: a 10-iteration rigid stage, so that the yaw hypotheses stay "
+            "apart until shape and pose are free (with the mean shape, 40 pull them to the same "
+            "biased orientation); 2 hypotheses finished (PA-MPVPE 3.63 -> 3.39%); 110 pose "
+            "iterations (converged: PA-MPVPE unchanged from 130); pose prior 3e-2 (see the "
+            "module docstring)"
+        },
+    )
+    human: ClassSettings = field(
+        default_factory=_human_settings,
+        metadata={
+            "help": "humans: 40 rigid iterations (the torso fixes the orientation; 10 raised "
+            "flips 1 -> 3%); 1 hypothesis finished (their keypoints leave depth ambiguities the "
+            "objective cannot rank: 2 raised flips 2 -> 3%); 130 pose iterations and pose prior "
+            "1e-2 for real COCO people (pseudo-label acceptance: 100 iterations 9/14, 130 11/14; "
+            "prior 3e-2 fits synthetic people better, 63 -> 60 mm, but accepts 8/14)"
+        },
+    )
     subkeypoint_setting: int = field(
         default=10, metadata={"help": "sub-keypoint setting for the mimic body: 0, 6, 10 or 15"}
     )
@@ -71,35 +112,9 @@ class FitConfig:
         default=True,
         metadata={"help": "with a given initialisation (regressor), still try the yaw hypotheses"},
     )
-    rigid_iterations: int = field(
-        default=10,
-        metadata={
-            "help": "iterations of the rigid stage (orientation, translation) for quadrupeds: "
-            "few, so that the yaw hypotheses stay apart until shape and pose are free "
-            "(with the mean shape they drift to the same biased orientation)"
-        },
-    )
-    rigid_iterations_human: int = field(
-        default=40,
-        metadata={"help": "the same for humans, whose torso fixes the orientation well"},
-    )
     select_iterations: int = field(
         default=40,
         metadata={"help": "pose+shape iterations run on every hypothesis before choosing one"},
-    )
-    keep_hypotheses: int = field(
-        default=2,
-        metadata={
-            "help": "hypotheses per instance carried from the selection through the pose+shape "
-            "stage, the lowest final objective winning (quadrupeds)"
-        },
-    )
-    keep_hypotheses_human: int = field(
-        default=1,
-        metadata={
-            "help": "the same for humans: their keypoints leave depth ambiguities the objective "
-            "cannot rank, so finishing more hypotheses does not help them (bench/bench_fit.py)"
-        },
     )
     shape_hypothesis_axes: int = field(
         default=0,
@@ -113,17 +128,6 @@ class FitConfig:
     )
     shape_hypothesis_sigma: float = field(
         default=1.5, metadata={"help": "step of those shape restarts, in prior standard deviations"}
-    )
-    pose_iterations: int = field(
-        default=130, metadata={"help": "pose+shape iterations on the chosen hypothesis"}
-    )
-    max_pose_iterations_quadruped: int | None = field(
-        default=110,
-        metadata={
-            "help": "cap on pose_iterations for quadrupeds (None: no cap): they converge within "
-            "it (synthetic PA-MPVPE unchanged at 110, bench/bench_fit.py) while humans need "
-            "130 for real COCO people (bench/bench_pseudolabel.py)"
-        },
     )
     silhouette_iterations: int = field(
         default=100, metadata={"help": "pose+shape+silhouette iterations (when a mask is given)"}

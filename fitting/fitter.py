@@ -208,8 +208,9 @@ class BodyFitter:
         self.joint_limits = joint_limits
         self.dtype = model.v_template.dtype
         self._parts = part_moves(model)
-        w = self.config.weights
-        self._pose_weight = w.pose_prior_human if model.body_class == "human" else w.pose_prior
+        human = model.body_class == "human"
+        self._class_cfg = self.config.human if human else self.config.quadruped
+        self._pose_weight = self._class_cfg.pose_prior
 
     # ------------------------------------------------------------------ priors
     def _shape_energy(
@@ -554,7 +555,6 @@ class BodyFitter:
             log_tz[first] = init.transl[vidx, 2:].to(dt).clamp_min(_MIN_DEPTH).log()
             st.set("txy", txy)
             st.set("log_tz", log_tz)
-        human = self.model.body_class == "human"
         iters = torch.zeros(len(rep), dtype=torch.long)
         conv = torch.ones(len(rep), dtype=torch.bool)
         tr = self._optimise(
@@ -562,7 +562,7 @@ class BodyFitter:
             tg,
             ("root_aa", "txy", "log_tz"),
             cfg.lr_rigid,
-            cfg.rigid_iterations_human if human else cfg.rigid_iterations,
+            self._class_cfg.rigid_iterations,
             energy=self._rigid_energy(st, tg, kpw),
         )
         iters += tr.iterations
@@ -580,7 +580,7 @@ class BodyFitter:
         # --- finish the best hypotheses (and shape restarts); the lowest objective wins ----
         with torch.no_grad():
             e, _ = self._energy(st, tg, ones, priors=True)
-        keep = max(1, min(cfg.keep_hypotheses_human if human else cfg.keep_hypotheses, nh))
+        keep = max(1, min(self._class_cfg.keep_hypotheses, nh))
         top = e.reshape(nb, nh).topk(keep, dim=-1, largest=False).indices  # (nb,keep)
         offsets = self._shape_offsets(st.betas[torch.arange(nb) * nh + top[:, 0]], tg, nh)
         nalt = offsets.shape[1]  # shape restarts of each instance's best hypothesis
@@ -594,9 +594,7 @@ class BodyFitter:
             st.set("betas", betas.reshape(nb * per, -1))
         iters, hyp = iters[pick], top.flatten()
         tg = _take(tg, pick, len(rep))
-        n_pose = cfg.pose_iterations
-        if not human and cfg.max_pose_iterations_quadruped is not None:
-            n_pose = min(n_pose, cfg.max_pose_iterations_quadruped)
+        n_pose = self._class_cfg.pose_iterations
         tr = self._optimise(st, tg, _POSE_VARS, cfg.lr_pose, n_pose, ones, priors=True)
         iters += tr.iterations
         conv = tr.converged | (tr.iterations < n_pose)

@@ -99,7 +99,12 @@ class DeMRFitter:
             self.config,
             silhouette_iterations=0,
             select_iterations=0,
-            pose_iterations=self.config.mimic_iterations,
+            human=dataclasses.replace(
+                self.config.human, pose_iterations=self.config.mimic_iterations
+            ),
+            quadruped=dataclasses.replace(
+                self.config.quadruped, pose_iterations=self.config.mimic_iterations
+            ),
             min_keypoints=3,
             init_with_hypotheses=False,
         )

@@ -12,6 +12,22 @@ from bodymodels.data import BodyModelData
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 
 
+def fast_fit_config(rigid: int, pose: int, **kw):
+    """A short-budget FitConfig for tests: ``rigid`` rigid and ``pose`` pose+shape iterations
+    for both body classes (their other per-class settings stay the defaults), ``kw`` for the
+    remaining fields."""
+    import dataclasses
+
+    from fitting.config import FitConfig
+
+    base = FitConfig()
+    return FitConfig(
+        human=dataclasses.replace(base.human, rigid_iterations=rigid, pose_iterations=pose),
+        quadruped=dataclasses.replace(base.quadruped, rigid_iterations=rigid, pose_iterations=pose),
+        **kw,
+    )
+
+
 def shared_path(*parts: str) -> Path:
     """Path under ../shared, skipping the test with a reason when it is absent."""
     p = SHARED.joinpath(*parts)

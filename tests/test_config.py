@@ -6,14 +6,14 @@ import json
 import pytest
 
 from bodymodels.config import add_config_arguments, config_from_args, load_config, save_config
-from fitting.config import FitConfig
+from fitting.config import ClassSettings, FitConfig
 from fitting.run import RunConfig
 
 
 def test_every_field_has_help_and_cli_round_trip(tmp_path):
     import dataclasses
 
-    for cls in (RunConfig, FitConfig):
+    for cls in (RunConfig, FitConfig, ClassSettings):
         for f in dataclasses.fields(cls):
             if not dataclasses.is_dataclass(f.type) and f.name not in ("fit", "weights"):
                 assert f.metadata.get("help"), f"{cls.__name__}.{f.name} has no help text"
@@ -37,6 +37,12 @@ def test_every_field_has_help_and_cli_round_trip(tmp_path):
     assert cfg.fit.yaw_hypotheses == 4 and cfg.fit.weights.silhouette == 0.5
     assert config_from_args(RunConfig, ap.parse_args([])) == RunConfig()
     assert "--fit-shape-hypothesis-axes" in ap.format_help()  # help texts format (% escaped)
+    # per-class settings: one nested type, two defaults, each overridable on its own
+    assert args.fit__human__rigid_iterations == 40 and args.fit__quadruped__rigid_iterations == 10
+    two = ap.parse_args(["--fit-human-pose-prior", "0.5", "--fit-quadruped-keep-hypotheses", "3"])
+    got = config_from_args(RunConfig, two).fit
+    assert got.human == dataclasses.replace(FitConfig().human, pose_prior=0.5)
+    assert got.quadruped == dataclasses.replace(FitConfig().quadruped, keep_hypotheses=3)
     save_config(tmp_path / "c.json", cfg)
     assert load_config(tmp_path / "c.json", RunConfig) == cfg
     d = json.loads((tmp_path / "c.json").read_text())

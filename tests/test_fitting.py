@@ -7,21 +7,15 @@ import pytest
 import torch
 
 from bodymodels import BodyModel
-from fitting import BodyFitter, FitConfig
+from fitting import BodyFitter
 from fitting.camera import project_perspective
 from fitting.objective import gmof, keypoint_term
 from fitting.optim import BatchedAdam
 from fitting.synthetic import make_synthetic
-from tests.conftest import make_tiny_keypoint_model
+from tests.conftest import fast_fit_config, make_tiny_keypoint_model
 
-FAST = FitConfig(
-    yaw_hypotheses=4,
-    rigid_iterations=15,
-    rigid_iterations_human=15,
-    select_iterations=10,
-    pose_iterations=30,
-    silhouette_iterations=5,
-    mimic_iterations=0,
+FAST = fast_fit_config(
+    15, 30, yaw_hypotheses=4, select_iterations=10, silhouette_iterations=5, mimic_iterations=0
 )
 
 
@@ -159,8 +153,14 @@ def test_keeping_more_hypotheses_never_ends_higher(tiny):
     """Problems are independent, so the hypothesis kept alone is also among the ones kept in
     threes, on the same trajectory; choosing by the final objective can only lower it."""
     syn = make_synthetic(tiny, "coco17", 4, seed=5, masks=False)
-    cfg1 = dataclasses.replace(FAST, keep_hypotheses=1, keep_hypotheses_human=1)
-    cfg3 = dataclasses.replace(FAST, keep_hypotheses=3, keep_hypotheses_human=3)
+    cfg1, cfg3 = (
+        dataclasses.replace(
+            FAST,
+            human=dataclasses.replace(FAST.human, keep_hypotheses=k),
+            quadruped=dataclasses.replace(FAST.quadruped, keep_hypotheses=k),
+        )
+        for k in (1, 3)
+    )
     one = BodyFitter(tiny, cfg1).fit(syn.obs)
     three = BodyFitter(tiny, cfg3).fit(syn.obs)
     for q1, q3 in zip(one.quality, three.quality, strict=True):
@@ -263,32 +263,31 @@ def test_shape_columns_take_the_shape_step_factor(tiny):
     np.testing.assert_allclose(moved_p[moved_p > 0], lr, rtol=1e-3)
 
 
-def test_pose_prior_weight_follows_the_body_class(tiny):
-    """Humans take weights.pose_prior_human, every other class weights.pose_prior."""
-    from fitting.config import LossWeights
-
-    assert tiny.body_class == "human"
-    syn = make_synthetic(tiny, "coco17", 2, seed=8, masks=False)
-    runs = {}
-    for name, w in (
-        ("base", LossWeights()),
-        ("animal", LossWeights(pose_prior=5.0)),
-        ("human", LossWeights(pose_prior_human=5.0)),
-    ):
-        cfg = dataclasses.replace(FAST, weights=w)
-        runs[name] = [q.loss for q in BodyFitter(tiny, cfg).fit(syn.obs).quality]
-    assert runs["animal"] == runs["base"]
-    assert all(h > b for h, b in zip(runs["human"], runs["base"], strict=True))
-
-
-def test_quadruped_pose_budget_cap():
-    """max_pose_iterations_quadruped caps the pose+shape stage of quadrupeds only."""
+def test_class_settings_follow_the_body_class():
+    """A fitter takes FitConfig.human or FitConfig.quadruped by its model's body class: the
+    other class's pose-prior weight and pose budget change nothing."""
     model = BodyModel(make_tiny_keypoint_model(), torch.float64)
     syn = make_synthetic(model, "coco17", 2, seed=3, masks=False)
-    base = dict(convergence_tol=0.0, silhouette_iterations=0)  # never converge: full budgets
-    cfg = dataclasses.replace(FAST, max_pose_iterations_quadruped=5, **base)
-    human = [q.iterations for q in BodyFitter(model, cfg).fit(syn.obs).quality]
-    model.body_class = "quadruped"
-    quad = [q.iterations for q in BodyFitter(model, cfg).fit(syn.obs).quality]
-    # the rigid stage differs too (rigid_iterations vs rigid_iterations_human: 15 both here)
-    assert [h - q for h, q in zip(human, quad, strict=True)] == [FAST.pose_iterations - 5] * 2
+
+    def run(cls: str, human=None, quadruped=None, **kw):
+        model.body_class = cls
+        cfg = dataclasses.replace(
+            FAST,
+            human=dataclasses.replace(FAST.human, **(human or {})),
+            quadruped=dataclasses.replace(FAST.quadruped, **(quadruped or {})),
+            **kw,
+        )
+        return BodyFitter(model, cfg).fit(syn.obs).quality
+
+    full = dict(convergence_tol=0.0, silhouette_iterations=0)  # never converge: full budgets
+    for cls, own, other in (("human", "human", "quadruped"), ("quadruped", "quadruped", "human")):
+        base = [q.loss for q in run(cls)]
+        assert [q.loss for q in run(cls, **{other: {"pose_prior": 5.0}})] == base
+        heavier = [q.loss for q in run(cls, **{own: {"pose_prior": 5.0}})]
+        assert all(h > b for h, b in zip(heavier, base, strict=True))
+        n = [q.iterations for q in run(cls, **full)]
+        assert [q.iterations for q in run(cls, **{other: {"pose_iterations": 5}}, **full)] == n
+        short = [q.iterations for q in run(cls, **{own: {"pose_iterations": 5}}, **full)]
+        spent = [a - b for a, b in zip(n, short, strict=True)]
+        assert spent == [FAST.human.pose_iterations - 5] * 2
+    model.body_class = "human"

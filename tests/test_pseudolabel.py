@@ -8,7 +8,6 @@ import pytest
 import torch
 
 from bodymodels import BodyModel, load_model
-from fitting.config import FitConfig
 from fitting.defaults import default_priors
 from fitting.examples import make_examples
 from fitting.problem import BodyParams
@@ -24,10 +23,10 @@ from fitting.pseudolabel import (
 from fitting.pseudolabel.quality import decide, shape_energy_limit
 from fitting.pseudolabel.shards import MANIFEST, ShardStore
 from priors.build import read_shape_table
+from tests.conftest import fast_fit_config
 
-FAST_FIT = FitConfig(yaw_hypotheses=4, rigid_iterations=20, rigid_iterations_human=20,
-                     select_iterations=10,
-                     pose_iterations=30, silhouette_iterations=10, mimic_iterations=0)
+FAST_FIT = fast_fit_config(20, 30, yaw_hypotheses=4, select_iterations=10,
+                           silhouette_iterations=10, mimic_iterations=0)
 
 
 def fast_cfg(**kw) -> PseudoLabelConfig:

@@ -26,8 +26,8 @@ from tests.test_pseudolabel import FAST_FIT, fast_cfg, make_dog_collection
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "scripts" / "pseudo_label.py"
 FAST_ARGS = ["--quadruped-model", "builtin_quadruped", "--fit-yaw-hypotheses", "4",
-             "--fit-rigid-iterations", "20", "--fit-select-iterations", "10",
-             "--fit-pose-iterations", "30", "--fit-silhouette-iterations", "10",
+             "--fit-quadruped-rigid-iterations", "20", "--fit-select-iterations", "10",
+             "--fit-quadruped-pose-iterations", "30", "--fit-silhouette-iterations", "10",
              "--fit-mimic-iterations", "0",
              "--init", "keypoints",  # the in-process baseline has no learned start either
              "--no-progress", "--no-report"]

@@ -6,19 +6,12 @@ import numpy as np
 import pytest
 
 from bodymodels import BodyModel, load_model
-from fitting.config import FitConfig
 from fitting.examples import make_examples
 from fitting.run import RunConfig, resolve_holdout, run_fit
-from tests.conftest import shared_path
+from tests.conftest import fast_fit_config, shared_path
 
-FAST_FIT = FitConfig(
-    yaw_hypotheses=4,
-    rigid_iterations=20,
-    rigid_iterations_human=20,
-    select_iterations=10,
-    pose_iterations=30,
-    silhouette_iterations=10,
-    mimic_iterations=20,
+FAST_FIT = fast_fit_config(
+    20, 30, yaw_hypotheses=4, select_iterations=10, silhouette_iterations=10, mimic_iterations=20
 )
 
 
