@@ -4,7 +4,9 @@ Each config field carries its help text, either in ``field(metadata={"help": ...
 field docstring (the string literal right under the field, as in ``priors.config``). From that,
 :func:`add_config_arguments` builds argparse options (``--field-name``, defaults shown in
 ``--help``), :func:`config_from_args` reads them back, and :func:`save_config` /
-:func:`load_config` round-trip a config through JSON so a run can be repeated.
+:func:`load_config` round-trip a config through JSON so a run can be repeated;
+:func:`add_config_file_arguments` and :func:`parse_config` give a command line ``--config`` /
+``--save-config``.
 
 Supported field types: ``bool``, ``int``, ``float``, ``str``, ``Optional`` of those, and
 ``tuple[str, ...]`` / ``tuple[int, ...]`` / ``tuple[float, ...]`` (comma-separated on the CLI).
@@ -34,6 +36,8 @@ __all__ = [
     "load_config",
     "help_of",
     "field_docs",
+    "add_config_file_arguments",
+    "parse_config",
 ]
 
 T = TypeVar("T")
@@ -201,3 +205,34 @@ def load_config(path: str | Path, cls: type[T]) -> T:
     except (OSError, json.JSONDecodeError) as exc:
         raise ValueError(f"{path}: not a readable JSON config: {exc}") from exc
     return _from_dict(cls, d, str(path))
+
+
+def add_config_file_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--config FILE`` (a JSON config whose values become the defaults, which options on
+    the command line still override) and ``--save-config FILE`` (for the caller to write the
+    resolved config to, then exit)."""
+    parser.add_argument(
+        "--config",
+        default=None,
+        help="JSON config written by --save-config: its values become the defaults (options "
+        "given on the command line override them)",
+    )
+    parser.add_argument(
+        "--save-config", default=None, help="write the resolved config as JSON and exit"
+    )
+
+
+def parse_config(
+    parser: argparse.ArgumentParser, cls: type[T], argv: list[str] | None = None
+) -> tuple[argparse.Namespace, T]:
+    """Parse ``argv`` into ``(args, config)``: the ``--config`` file's values (if given) become
+    the defaults, then the command-line options override them. An unreadable or invalid config
+    file, or an invalid value, ends in ``parser.error`` (exit status 2, the reason printed)."""
+    args = parser.parse_args(argv)
+    try:
+        if getattr(args, "config", None):
+            parser.set_defaults(**config_defaults(load_config(args.config, cls)))
+            args = parser.parse_args(argv)
+        return args, config_from_args(cls, args)
+    except (ValueError, TypeError) as exc:
+        parser.error(str(exc))

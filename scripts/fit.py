@@ -16,9 +16,8 @@ import sys
 
 from bodymodels.config import (
     add_config_arguments,
-    config_defaults,
-    config_from_args,
-    load_config,
+    add_config_file_arguments,
+    parse_config,
     save_config,
 )
 from bodymodels.layouts import LAYOUTS
@@ -33,9 +32,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("annotations", nargs="?", help="annotation file or folder")
     ap.add_argument("--out", help="output folder")
-    ap.add_argument("--images", default=None, help="image folder (default: next to annotations)")
-    ap.add_argument("--config", default=None, help="JSON config written by --save-config")
-    ap.add_argument("--save-config", default=None, help="write the resolved config and exit")
+    ap.add_argument("--images", default=None, help="image folder (unset: the annotations' folder)")
+    add_config_file_arguments(ap)
     ap.add_argument("--list-layouts", action="store_true", help="print the keypoint layouts")
     ap.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING, ERROR")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -52,7 +50,7 @@ def regressor_initializer(cfg: RunConfig):
 
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
-    args = ap.parse_args(argv)
+    args, cfg = parse_config(ap, RunConfig, argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
     if args.list_layouts:
         for name, lay in LAYOUTS.items():
@@ -60,11 +58,6 @@ def main(argv: list[str] | None = None) -> int:
             for i, n in enumerate(lay.names):
                 print(f"  {i:2d} {n}")
         return 0
-    if args.config:
-        base = load_config(args.config, RunConfig)
-        ap.set_defaults(**config_defaults(base))
-        args = ap.parse_args(argv)
-    cfg = config_from_args(RunConfig, args)
     if args.save_config:
         save_config(args.save_config, cfg)
         return 0

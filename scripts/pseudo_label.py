@@ -19,9 +19,8 @@ import sys
 
 from bodymodels.config import (
     add_config_arguments,
-    config_defaults,
-    config_from_args,
-    load_config,
+    add_config_file_arguments,
+    parse_config,
     save_config,
 )
 from fitting.pseudolabel import PseudoLabelConfig, export_for_priors, pseudo_label
@@ -35,9 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("annotations", nargs="?", help="annotation file or folder")
     ap.add_argument("--out", help="output folder (shards/, manifest.jsonl, report)")
-    ap.add_argument("--images", default=None, help="image folder (default: next to annotations)")
-    ap.add_argument("--config", default=None, help="JSON config written by --save-config")
-    ap.add_argument("--save-config", default=None, help="write the resolved config and exit")
+    ap.add_argument("--images", default=None, help="image folder (unset: the annotations' folder)")
+    add_config_file_arguments(ap)
     ap.add_argument(
         "--export-priors",
         default=None,
@@ -59,16 +57,9 @@ def _initializer(cfg: PseudoLabelConfig):
 
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
-    args = ap.parse_args(argv)
+    args, cfg = parse_config(ap, PseudoLabelConfig, argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
     log = logging.getLogger("pseudo_label")
-    if args.config:
-        ap.set_defaults(**config_defaults(load_config(args.config, PseudoLabelConfig)))
-        args = ap.parse_args(argv)
-    try:
-        cfg = config_from_args(PseudoLabelConfig, args)
-    except ValueError as exc:
-        ap.error(str(exc))
     if args.save_config:
         save_config(args.save_config, cfg)
         return 0

@@ -22,7 +22,12 @@ import argparse
 import logging
 import sys
 
-from bodymodels.config import add_config_arguments, config_from_args
+from bodymodels.config import (
+    add_config_arguments,
+    add_config_file_arguments,
+    parse_config,
+    save_config,
+)
 from regressor.train import TrainConfig, export_compact, train
 
 
@@ -30,15 +35,18 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[1],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     add_config_arguments(parser, TrainConfig)
+    add_config_file_arguments(parser)
     parser.add_argument("--no-resume", action="store_true",
                         help="start afresh even if out_dir holds a checkpoint")
     parser.add_argument("--export", default=None,
                         help="also write a compact fp16 inference checkpoint here")
     parser.add_argument("--evaluate", type=int, default=0,
                         help="evaluate on this many held-out synthetic samples at the end")
-    args = parser.parse_args(argv)
+    args, cfg = parse_config(parser, TrainConfig, argv)
+    if args.save_config:
+        save_config(args.save_config, cfg)
+        return 0
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
-    cfg = config_from_args(TrainConfig, args)
     ck = train(cfg, resume=not args.no_resume)
     print(f"checkpoint: {ck}")
     extra = {}

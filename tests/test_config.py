@@ -73,3 +73,30 @@ def test_fit_script_saves_and_reuses_config(tmp_path, capsys):
     assert mod.main(["--list-layouts"]) == 0
     out = capsys.readouterr().out
     assert "stanford_extra24" in out and " 13 tail_end" in out
+
+
+def test_parse_config_layers_file_then_command_line(tmp_path):
+    """--config values become the defaults, options on the command line override them; an
+    invalid file is a parser error (exit 2), not a traceback."""
+    from bodymodels.config import add_config_file_arguments, parse_config
+
+    ap = argparse.ArgumentParser()
+    add_config_file_arguments(ap)
+    add_config_arguments(ap, RunConfig)
+    _, cfg = parse_config(
+        ap, RunConfig, ["--fit-yaw-hypotheses", "6", "--fit-human-pose-prior", "2"]
+    )
+    save_config(tmp_path / "c.json", cfg)
+    args, got = parse_config(ap, RunConfig, ["--config", str(tmp_path / "c.json")])
+    assert got == cfg and args.config == str(tmp_path / "c.json")
+    ap2 = argparse.ArgumentParser()
+    add_config_file_arguments(ap2)
+    add_config_arguments(ap2, RunConfig)
+    _, over = parse_config(
+        ap2, RunConfig, ["--config", str(tmp_path / "c.json"), "--fit-yaw-hypotheses", "2"]
+    )
+    assert over.fit.yaw_hypotheses == 2 and over.fit.human.pose_prior == 2.0
+    (tmp_path / "bad.json").write_text('{"fit": {"human": {"nonsense": 1}}}')
+    with pytest.raises(SystemExit) as exc:
+        parse_config(ap2, RunConfig, ["--config", str(tmp_path / "bad.json")])
+    assert exc.value.code == 2
