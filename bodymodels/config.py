@@ -104,6 +104,14 @@ def _parser_for(tp: Any):
     return base
 
 
+def _metavar(tp: Any) -> str:
+    """``INT``, ``FLOAT``, ``STR`` (``?`` appended when it may be ``none``), ``A,B,...``."""
+    base, optional = _base_type(tp)
+    if typing.get_origin(base) is tuple:
+        return "A,B,..."
+    return getattr(base, "__name__", "VALUE").upper() + ("?" if optional else "")
+
+
 def add_config_arguments(
     parser: argparse.ArgumentParser,
     cls: type,
@@ -145,7 +153,14 @@ def add_config_arguments(
                 opt, dest=dest, default=default, help=text, action=argparse.BooleanOptionalAction
             )
         else:
-            group.add_argument(opt, dest=dest, default=default, type=_parser_for(tp), help=text)
+            group.add_argument(
+                opt,
+                dest=dest,
+                default=default,
+                type=_parser_for(tp),
+                help=text,
+                metavar=_metavar(tp),
+            )
 
 
 def config_from_args(cls: type[T], args: argparse.Namespace, prefix: str = "") -> T:
