@@ -6,7 +6,9 @@ Usage:
 Writes a report to bench/results/fit.txt (appended). Recovery: random pose/shape/camera are
 rendered into keypoints (2 px noise) and masks, then fitted; we report silhouette IoU,
 PA-MPVPE relative to body length (quadruped), PA-MPJPE (human) and the fraction of flips
-(fitted body facing more than 90 degrees away from the truth).
+(fitted body facing more than 90 degrees away from the truth). Held-out parts: synthetic dogs
+fitted as the real StanfordExtra dogs are (tail end, chin and ear tips held out), which bounds
+what keypoints and silhouette determine of those parts with an exact model.
 """
 
 from __future__ import annotations
@@ -25,7 +27,8 @@ from bodymodels import BodyModel, load_model
 from bodymodels.rotations import axis_angle_to_matrix
 from fitting import BodyFitter, FitConfig
 from fitting.defaults import default_priors
-from fitting.metrics import pa_mpjpe, pa_mpvpe
+from fitting.metrics import pa_mpjpe, pa_mpvpe, pck, pck_norm_mask_area
+from fitting.run import resolve_holdout
 from fitting.synthetic import make_synthetic
 
 # SMPL joints of the LSP-14 protocol: hips, knees, ankles, shoulders, elbows, wrists, neck, head
@@ -98,6 +101,46 @@ def recovery(
             f"  PA-MPJPE on the 14 limb/neck/head joints (LSP-style): mean "
             f"{np.mean(pa14):.1f} median {np.median(pa14):.1f} mm"
         )
+
+
+HELD_OUT = ("tail_end", "chin", "left_ear_tip", "right_ear_tip")  # the real-dog protocol's
+
+
+def held_out_parts(cases: int, batch: int, cfg: FitConfig, lines: list[str], seed: int = 0):
+    """Synthetic dogs (breed mixture of the shipped prior) fitted as the real StanfordExtra
+    dogs are: keypoints (2 px noise) and mask, with tail end, chin and ear tips held out and
+    only evaluated (PCK@0.15, sqrt(mask area)). The model is exact here, so what is missed is
+    what keypoints and silhouette leave undetermined."""
+    layout = "stanford_extra24"
+    model = BodyModel(load_model("builtin_quadruped"), torch.float32)
+    shape_prior, limits = default_priors(model)
+    fitter = BodyFitter(model, cfg, shape_prior, limits)
+    held = torch.as_tensor(resolve_holdout(HELD_OUT, layout))
+    dog = shape_prior.class_index("dog")
+    rng = np.random.default_rng(10_000 + seed)
+    hits: dict[str, list[float]] = {n: [] for n in HELD_OUT}
+    for start in range(0, cases, batch):
+        n = min(batch, cases - start)
+        betas = torch.as_tensor(shape_prior.sample(dog, n, rng))
+        syn = make_synthetic(
+            model, layout, n, seed=50_000 + 7919 * seed + start, noise_px=2.0, masks=True,
+            class_index=dog, betas=betas, limits=limits,
+        )  # fmt: skip
+        obs = syn.obs
+        obs.eval_confidence = obs.confidence.clone()
+        obs.confidence[:, held] = 0.0
+        out = fitter.fit(obs)
+        norm = pck_norm_mask_area(torch.tensor([float(m.sum()) for m in obs.masks]))
+        for name, k in zip(HELD_OUT, torch.nonzero(held).flatten().tolist(), strict=True):
+            vis = obs.eval_confidence[:, k : k + 1] > 0
+            got = pck(out.keypoints_2d[:, k : k + 1], obs.keypoints[:, k : k + 1], vis, 0.15, norm)
+            hits[name] += got[torch.isfinite(got)].tolist()
+    every = [h for v in hits.values() for h in v]
+    parts = ", ".join(f"{n} {np.mean(v):.2f} (n={len(v)})" for n, v in hits.items())
+    lines.append(
+        f"synthetic dogs, held-out PCK@0.15 (sqrt mask area), cases={cases}: all "
+        f"{np.mean(every):.3f}; {parts}"
+    )
 
 
 def speed(spec: str, layout: str, cfg: FitConfig, lines: list[str]):
@@ -237,6 +280,7 @@ def main() -> None:
             ("builtin_human", "body25"),
         ):
             recovery(spec, layout, cases, args.batch, cfg, lines, args.seed)
+        held_out_parts(cases, args.batch, cfg, lines, args.seed)
     if not (args.quick or args.recovery_only):
         specs = (("builtin_quadruped", "stanford_extra24"), ("builtin_human", "coco17"))
         for spec, layout in specs:
