@@ -228,21 +228,22 @@ class BodyFitter:
             e = torch.where(known, e, e_all.min(-1).values)
         return e
 
+    def _classes_of(
+        self, betas: torch.Tensor, cls: torch.Tensor | None, probs: torch.Tensor | None
+    ) -> torch.Tensor:
+        """(n,) the shape-prior class of each row: the given class, the most probable one with
+        class probabilities, else (unknown, -1, or none given) the best-fitting one."""
+        if probs is not None:
+            return probs.argmax(-1)
+        with torch.no_grad():
+            best = self.shape_prior.energy_all(betas).argmin(-1)
+        return best if cls is None else torch.where(cls >= 0, cls, best)
+
     def _moment_mahalanobis(self, betas: torch.Tensor, tg: dict) -> torch.Tensor:
-        """(nb,) :meth:`ClassShapePrior.moment_mahalanobis` of each instance's class: the given
-        one, the most probable with class probabilities, the nearest when unknown."""
+        """(nb,) :meth:`ClassShapePrior.moment_mahalanobis` of each instance's class."""
         if self.shape_prior is None:
             return torch.full((betas.shape[0],), float("nan"), dtype=torch.float64)
-        if tg["class_probs"] is not None:
-            idx = tg["class_probs"].argmax(-1)
-        elif tg["class_index"] is not None:
-            idx = tg["class_index"]
-        else:
-            idx = torch.full((betas.shape[0],), -1, dtype=torch.long, device=betas.device)
-        idx = idx.clone()
-        unknown = idx < 0
-        if unknown.any():
-            idx[unknown] = self.shape_prior.energy_all(betas[unknown]).argmin(-1)
+        idx = self._classes_of(betas, tg["class_index"], tg["class_probs"])
         return self.shape_prior.moment_mahalanobis(betas, idx).double().cpu()
 
     def _initial_betas(self, cls: torch.Tensor | None, n: int) -> torch.Tensor:
@@ -266,12 +267,12 @@ class BodyFitter:
         if self.shape_prior is None:
             axes = torch.eye(s, dtype=betas.dtype)[None, :n_axes].expand(nb, -1, -1)
         else:
-            cls = tg["class_index"][::nh] if tg["class_index"] is not None else None
-            if tg["class_probs"] is not None:
-                cls = tg["class_probs"][::nh].argmax(-1)
-            with torch.no_grad():
-                best = self.shape_prior.energy_all(betas).argmin(-1)
-            cls = best if cls is None else torch.where(cls >= 0, cls, best)
+            cls, probs = tg["class_index"], tg["class_probs"]
+            cls = self._classes_of(
+                betas,
+                None if cls is None else cls[::nh],
+                None if probs is None else probs[::nh],
+            )
             axes = self.shape_prior.principal_axes(n_axes).to(betas)[cls]  # (nb,A,S)
         step = self.config.shape_hypothesis_sigma * axes
         return torch.cat([step, -step], dim=1)

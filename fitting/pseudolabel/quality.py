@@ -16,9 +16,8 @@ __all__ = ["QUALITY_FIELDS", "decide", "shape_energy_limit"]
 
 #: Per-label quality fields (floats; NaN where unknown) stored in shards and the manifest.
 QUALITY_FIELDS = ("kp_err_px", "kp_err_norm", "iou", "shape_energy", "shape_mahalanobis",
-                  "pose_energy",
-                  "limit_energy", "loss", "disagreement", "visible_keypoints", "iterations",
-                  "hypothesis", "converged", "has_mask")
+                  "pose_energy", "limit_energy", "loss", "disagreement", "visible_keypoints",
+                  "iterations", "hypothesis", "converged", "has_mask")
 
 
 @lru_cache(maxsize=64)
