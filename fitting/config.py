@@ -43,7 +43,11 @@ class LossWeights:
         default=1e-2, metadata={"help": "joint-limit penalty (squared hinge, rad^2)"}
     )
     temporal: float = field(
-        default=0.0, metadata={"help": "temporal smoothness of consecutive frames (sequences)"}
+        default=10.0,
+        metadata={
+            "help": "temporal smoothness of sequences: squared acceleration of the 3D joints "
+            "(m^2, mean over joints) of three consecutive frames"
+        },
     )
 
 
@@ -131,6 +135,14 @@ class FitConfig:
     )
     silhouette_iterations: int = field(
         default=100, metadata={"help": "pose+shape+silhouette iterations (when a mask is given)"}
+    )
+    sequence_iterations: int = field(
+        default=60,
+        metadata={
+            "help": "iterations of the sequence stage, for observations with sequence ids: "
+            "after the per-frame fits, all frames of a sequence are refined together with one "
+            "shape (the mean of their fitted shapes, then fixed) and the temporal term"
+        },
     )
     mimic_iterations: int = field(
         default=120, metadata={"help": "iterations fitting the mimic body (0 disables it)"}

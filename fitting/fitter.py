@@ -13,9 +13,13 @@ Stages, for ``B`` independent instances fitted together:
 3. **Pose + shape** — robust keypoints, class-selective shape prior, pose and joint-limit
    priors, on every kept problem; the lowest final objective wins.
 4. **Silhouette** — the same plus the negative soft IoU, for instances with a mask.
+5. **Sequence** — only for observations with ``sequence_ids``: the frames of each sequence
+   take its mean shape (then fixed) and are refined together with the temporal term (squared
+   acceleration of the 3D joints) added to their own objectives.
 
-Instances never interact: every term is per instance, the optimiser is elementwise
-(:class:`fitting.optim.BatchedAdam`), and converged or failed instances are frozen.
+Instances never interact, except the frames of one sequence in stage 5: every other term is
+per instance, the optimiser is elementwise (:class:`fitting.optim.BatchedAdam`), and converged
+or failed instances are frozen (a sequence's frames together).
 """
 
 from __future__ import annotations
@@ -31,7 +35,13 @@ from bodymodels.model import BodyModel
 from bodymodels.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from fitting.camera import BODY_TO_CAMERA, project_perspective
 from fitting.config import FitConfig
-from fitting.objective import keypoint_term, pose_l2, torso_weights
+from fitting.objective import (
+    keypoint_term,
+    pose_l2,
+    sequence_triples,
+    temporal_term,
+    torso_weights,
+)
 from fitting.optim import BatchedAdam, ConvergenceTracker
 from fitting.parts import part_moves
 from fitting.problem import BodyParams, FitQuality, Observations
@@ -337,11 +347,13 @@ class BodyFitter:
         priors: bool = True,
         grid: CropGrid | None = None,
         energy=None,
+        groups: torch.Tensor | None = None,
     ) -> ConvergenceTracker:
         """Adam on the columns ``names`` of every active problem.
 
         ``energy(st) -> (N,)`` overrides the default objective (:meth:`_energy` with
-        ``kp_weight``, ``priors`` and ``grid``).
+        ``kp_weight``, ``priors`` and ``grid``). ``groups`` (N,) long: coupled rows (frames of
+        a sequence) stop together, once every row of their group has converged.
         """
         if energy is None:
 
@@ -366,10 +378,69 @@ class BodyFitter:
             e.sum().backward()
             opt.step(active)
             tracker.update(it, e, active)
-            active = active & ~tracker.converged
+            done = tracker.converged
+            if groups is not None:
+                waiting = torch.zeros(int(groups.max()) + 1, dtype=torch.long)
+                waiting.index_add_(0, groups, (~done).long())
+                done = waiting[groups] == 0
+            active = active & ~done
         st.x = st.x.detach()
         st.adam = opt.state[0]
         return tracker
+
+    def _sequence_stage(
+        self,
+        st: _State,
+        tg: dict,
+        seq: torch.Tensor,
+        sil: tuple[torch.Tensor, CropGrid] | None,
+    ) -> ConvergenceTracker | None:
+        """Refine the frames of each sequence together (in place): every frame takes its
+        sequence's mean fitted shape, which then stays fixed, and the objective adds the
+        temporal term on the 3D joints to each frame's own (keypoints, priors and, for frames
+        with a mask, the silhouette). Frames couple only within their sequence.
+
+        Args:
+            st: the fitted state, one row per valid instance.
+            tg: its task dict.
+            seq: (n,) sequence id of each row, rows of a sequence in temporal order.
+            sil: (rows with a mask, their crop grids) or None.
+        """
+        cfg, w = self.config, self.config.weights
+        triples = sequence_triples(seq)
+        ids, inverse = torch.unique(seq, return_inverse=True)
+        if len(ids) == len(seq):  # every sequence has one frame: nothing to share or smooth
+            return None
+        mean = torch.zeros(len(ids), st.betas.shape[1], dtype=st.x.dtype)
+        mean.index_add_(0, inverse, st.betas)
+        mean /= torch.bincount(inverse, minlength=len(ids))[:, None].to(st.x.dtype)
+        st.set("betas", mean[inverse])
+        st.reset_moments()
+        ones = torch.ones_like(tg["confidence"])
+
+        def energy(s: _State) -> torch.Tensor:
+            e = self._energy(s, tg, ones, priors=True)[0]
+            rot, transl = s.rotations(), s.transl()
+            if sil is not None:
+                rows, grid = sil
+                out = self.model(s.betas[rows], rot[rows], transl[rows])
+                vpx, depth = project_perspective(out.vertices, s.focal[rows], tg["principal"][rows])
+                e_sil = silhouette_term(vpx, depth, self.model.faces, grid, cfg.silhouette_sigma)
+                e = e.index_add(0, rows, w.silhouette * e_sil)
+            if w.temporal > 0 and triples.numel():
+                _, joints = self.model.keypoints(tg["layout"], s.betas, rot, transl)
+                e = e + w.temporal * temporal_term(joints, triples)
+            return e
+
+        return self._optimise(
+            st,
+            tg,
+            ("root_aa", "body_aa", "txy", "log_tz"),
+            cfg.lr_silhouette,
+            cfg.sequence_iterations,
+            energy=energy,
+            groups=inverse,
+        )
 
     def _choose_part_moves(self, st: _State, tg: dict, grid: CropGrid) -> None:
         """Try the discrete tail/ear alternatives of :mod:`fitting.parts`, part by part: each
@@ -640,6 +711,15 @@ class BodyFitter:
             st.assign(sidx, sub)
             iters[sidx] += tr.iterations
             conv[sidx] &= tr.converged | (tr.iterations < cfg.silhouette_iterations)
+
+        # --- sequences: one shape each, temporal smoothness --------------------------------
+        if obs.sequence_ids is not None and cfg.sequence_iterations > 0:
+            seq = obs.sequence_ids[vidx]
+            sil = None if grid is None else (torch.nonzero(has_mask).flatten(), grid)
+            tr = self._sequence_stage(st, tg, seq, sil)
+            if tr is not None:
+                iters += tr.iterations
+                conv &= tr.converged | (tr.iterations < cfg.sequence_iterations)
 
         # --- results ---------------------------------------------------------------------
         with torch.no_grad():

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["gmof", "keypoint_term", "pose_l2", "torso_weights"]
+__all__ = ["gmof", "keypoint_term", "pose_l2", "sequence_triples", "temporal_term", "torso_weights"]
 
 
 def gmof(sq_residual: torch.Tensor, sigma: float) -> torch.Tensor:
@@ -45,6 +45,43 @@ def pose_l2(pose_aa: torch.Tensor, joint_weights: torch.Tensor | None = None) ->
     if joint_weights is not None:
         sq = sq * joint_weights
     return sq.sum(-1)
+
+
+def sequence_triples(sequence_ids: torch.Tensor) -> torch.Tensor:
+    """(T,3) row indices ``(a, b, c)`` of every three consecutive rows of one sequence.
+
+    Args:
+        sequence_ids: (N,) long, the sequence of each row; rows of a sequence are its frames
+            in temporal order (rows of different sequences may interleave).
+    """
+    out = []
+    for sid in torch.unique(sequence_ids).tolist():
+        rows = torch.nonzero(sequence_ids == sid).flatten()
+        if len(rows) >= 3:
+            out.append(torch.stack([rows[:-2], rows[1:-1], rows[2:]], -1))
+    if not out:
+        return torch.zeros(0, 3, dtype=torch.long, device=sequence_ids.device)
+    return torch.cat(out)
+
+
+def temporal_term(points: torch.Tensor, triples: torch.Tensor) -> torch.Tensor:
+    """Squared acceleration of 3D points over consecutive frames, assigned to the middle frame.
+
+    Args:
+        points: (N,K,3) e.g. joints, camera frame, metres.
+        triples: (T,3) rows ``(a, b, c)`` of consecutive frames (:func:`sequence_triples`).
+
+    Returns:
+        (N,) per row ``mean_k |p_a - 2 p_b + p_c|²`` (m²) for the triples centred on it, 0
+        elsewhere. A second difference, so steady motion costs nothing (a first difference
+        would pull a walking subject back).
+    """
+    out = points.new_zeros(points.shape[0])
+    if triples.numel() == 0:
+        return out
+    a, b, c = triples.unbind(-1)
+    acc = points[a] - 2 * points[b] + points[c]
+    return out.index_add(0, b, (acc * acc).sum(-1).mean(-1))
 
 
 _TORSO = {

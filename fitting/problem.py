@@ -27,6 +27,9 @@ class Observations:
         focal: optional (B,) focal lengths in pixels (default from the image size).
         eval_confidence: (B,K) keypoints to evaluate (defaults to ``confidence``); held-out
             keypoints are here but not in ``confidence``.
+        sequence_ids: optional (B,) long: instances with the same id are frames of one
+            sequence (one subject, e.g. a video track), in batch order; they get one shape and
+            temporal smoothness (``FitConfig.sequence_iterations``). None: independent images.
     """
 
     layout: str
@@ -39,6 +42,7 @@ class Observations:
     class_probs: torch.Tensor | None = None
     focal: torch.Tensor | None = None
     eval_confidence: torch.Tensor | None = None
+    sequence_ids: torch.Tensor | None = None
 
     @property
     def batch_size(self) -> int:
@@ -65,6 +69,14 @@ class Observations:
             raise ValueError(f"{len(self.masks)} masks for {b} instances")
         if self.eval_confidence is None:
             self.eval_confidence = self.confidence.clone()
+        if self.sequence_ids is not None:
+            ids = torch.as_tensor(self.sequence_ids)
+            if ids.shape != (b,) or ids.is_floating_point() or ids.is_complex():
+                raise ValueError(
+                    f"sequence_ids must be (B,) = ({b},) integers, got {tuple(ids.shape)} "
+                    f"{ids.dtype}"
+                )
+            self.sequence_ids = ids.long()
 
 
 @dataclass

@@ -14,6 +14,7 @@ import dataclasses
 import json
 import logging
 import math
+import re
 from collections import defaultdict
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -81,6 +82,16 @@ class RunConfig:
         },
     )
     batch_size: int = field(default=16, metadata={"help": "instances fitted together"})
+    sequence: bool = field(
+        default=False,
+        metadata={
+            "help": "the instances are the frames of a video of one subject, in the order of "
+            "their image paths (one instance per image, per class and layout): they are "
+            "fitted together as one batch with one shape and temporal smoothness "
+            "(--fit-sequence-iterations, --fit-weights-temporal); resuming refits a sequence "
+            "unless all its frames are finished"
+        },
+    )
     threads: int = field(
         default=1,
         metadata={
@@ -135,6 +146,36 @@ def resolve_holdout(names: Iterable[str], layout: str) -> np.ndarray:
         else:
             mask[lay.index(n)] = True
     return mask
+
+
+def natural_key(text: str) -> list:
+    """Sort key that orders embedded numbers by value (``frame_2`` before ``frame_10``)."""
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", text)]
+
+
+def _sequences(
+    groups: dict[tuple[str, str], list[Instance]], finished: dict[str, dict]
+) -> dict[tuple[str, str], list[Instance]]:
+    """The frames of each (class, layout) sequence in image-path order; a sequence whose
+    frames are all finished is dropped (its records stay), any other is refitted whole (its
+    finished records are dropped). One instance per image, else a ValueError names them."""
+    out: dict[tuple[str, str], list[Instance]] = {}
+    for key, group in groups.items():
+        frames = sorted(group, key=lambda x: natural_key(str(x.image_path)))
+        seen: dict[str, str] = {}
+        for x in frames:
+            other = seen.setdefault(str(x.image_path), x.id)
+            if other != x.id:
+                raise ValueError(
+                    f"--sequence needs one {key[0]} instance per image, but {x.image_path} "
+                    f"has {other!r} and {x.id!r}"
+                )
+        if all(x.id in finished for x in frames):
+            continue
+        for x in frames:
+            finished.pop(x.id, None)
+        out[key] = frames
+    return out
 
 
 def _record_path(out: Path, iid: str) -> Path:
@@ -292,6 +333,7 @@ class FitJob:
             bbox=torch.tensor(boxes, dtype=torch.float64),
             masks=list(masks),
             class_index=cls_idx,
+            sequence_ids=torch.zeros(len(insts), dtype=torch.long) if self.cfg.sequence else None,
         )
 
     # ---------------------------------------------------------------- outputs
@@ -511,10 +553,13 @@ def run_fit(
                 rec = json.loads(rp.read_text())
                 if rec.get("status") == "ok":  # failed instances are retried
                     records[inst.id] = rec
-                    continue
+                    if not cfg.sequence:
+                        continue
             except (OSError, ValueError):
                 log.warning("%s is unreadable; refitting %s", rp, inst.id)
         todo[(inst.body_class, inst.layout)].append(inst)
+    if cfg.sequence:
+        todo = _sequences(todo, records)
     n_todo = sum(len(v) for v in todo.values())
     log.info(
         "%d instances (%d finished earlier, %d unreadable records), %d to fit",
@@ -534,8 +579,9 @@ def run_fit(
 
         bar = tqdm(total=n_todo, unit="inst", desc="fitting", dynamic_ncols=True)
     for group in todo.values():
-        for s in range(0, len(group), cfg.batch_size):
-            batch = group[s : s + cfg.batch_size]
+        size = len(group) if cfg.sequence else cfg.batch_size  # a sequence is one batch
+        for s in range(0, len(group), size):
+            batch = group[s : s + size]
             for inst, rec in zip(batch, job.fit_batch(batch), strict=True):
                 records[inst.id] = rec
                 if rec["status"] != "ok":

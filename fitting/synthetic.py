@@ -1,7 +1,8 @@
 """Synthetic observations rendered from known parameters (recovery tests, benchmarks, examples).
 
 ``make_synthetic`` draws random bodies (pose, shape, yaw, camera), projects their keypoints with
-pixel noise and rasterises their silhouettes, returning the observations and the ground truth.
+pixel noise and rasterises their silhouettes, returning the observations and the ground truth;
+``make_synthetic_sequence`` does the same for one body moving smoothly over several frames.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from fitting.camera import BODY_TO_CAMERA, project_perspective
 from fitting.problem import BodyParams, Observations
 from fitting.render import coverage_mask
 
-__all__ = ["SyntheticBatch", "make_synthetic", "random_pose"]
+__all__ = ["SyntheticBatch", "make_synthetic", "make_synthetic_sequence", "random_pose"]
 
 
 @dataclass
@@ -127,6 +128,29 @@ def make_synthetic(
         transl[:, :2] += (
             (torch.rand(batch, 2, generator=gen, dtype=torch.float64) - 0.5) * 0.1 * depth[:, None]
         )
+    return _observe(
+        model, layout, betas, pose, transl, focal, image_size, noise_px, masks, class_index, gen
+    )
+
+
+def _observe(
+    model: BodyModel,
+    layout: str,
+    betas: torch.Tensor,
+    pose: torch.Tensor,
+    transl: torch.Tensor,
+    focal: torch.Tensor,
+    image_size: tuple[int, int],
+    noise_px: float,
+    masks: bool,
+    class_index: int | None,
+    gen: torch.Generator,
+) -> SyntheticBatch:
+    """Project bodies (camera-frame parameters, float64) into noisy keypoints, boxes and masks."""
+    dt = model.v_template.dtype
+    h, w = image_size
+    batch = betas.shape[0]
+    with torch.no_grad():
         out = model(betas.to(dt), pose.to(dt), transl.to(dt))
         principal = torch.tensor([w / 2, h / 2], dtype=torch.float64).expand(batch, 2)
         kp3d = out.keypoints(layout).double()
@@ -149,3 +173,53 @@ def make_synthetic(
     )  # fmt: skip
     truth = BodyParams(betas, pose, transl, focal)
     return SyntheticBatch(obs, truth, out.vertices.double(), out.joints.double(), kp3d)
+
+
+def make_synthetic_sequence(
+    model: BodyModel,
+    layout: str,
+    frames: int,
+    seed: int = 0,
+    motion: float = 0.3,
+    image_size: tuple[int, int] = (256, 256),
+    noise_px: float = 2.0,
+    masks: bool = True,
+    class_index: int | None = None,
+    betas: torch.Tensor | None = None,
+    limits=None,
+) -> SyntheticBatch:
+    """One random body moving smoothly, seen in ``frames`` frames (one sequence).
+
+    The local pose goes linearly (in axis-angle) from one random pose of :func:`make_synthetic`
+    to another, the orientation stays, and the body travels sideways by ``motion`` times its
+    distance from the camera over the sequence; the shape is constant. The observations carry
+    ``sequence_ids`` (all 0) and each frame has its own keypoint noise.
+
+    Args:
+        model, layout, image_size, noise_px, masks, class_index, limits: as
+            :func:`make_synthetic`.
+        frames: ``T`` (the batch size).
+        seed: random seed (deterministic output).
+        motion: sideways travel over the sequence, in units of the camera distance.
+        betas: optional (1,S) or (S,) shape (default N(0, I)).
+    """
+    ends = make_synthetic(
+        model, layout, 2, seed=seed, image_size=image_size, noise_px=0.0, masks=False,
+        betas=None if betas is None else torch.as_tensor(betas).reshape(1, -1).expand(2, -1),
+        limits=limits,
+    )  # fmt: skip
+    t = torch.linspace(0.0, 1.0, frames, dtype=torch.float64)[:, None]
+    first = ends.truth
+    body = first.pose[:1, 1:] + (first.pose[1:, 1:] - first.pose[:1, 1:]) * t[..., None]
+    pose = torch.cat([first.pose[:1, :1].expand(frames, 1, 3), body], 1)
+    depth = first.transl[0, 2]
+    transl = first.transl[:1] + torch.tensor([motion, 0.0, 0.0], dtype=torch.float64) * depth * (
+        t - 0.5
+    )
+    gen = torch.Generator().manual_seed(seed + 1)
+    seq = _observe(
+        model, layout, first.betas[:1].expand(frames, -1).clone(), pose, transl,
+        first.focal[:1].expand(frames).clone(), image_size, noise_px, masks, class_index, gen,
+    )  # fmt: skip
+    seq.obs.sequence_ids = torch.zeros(frames, dtype=torch.long)
+    return seq

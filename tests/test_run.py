@@ -1,5 +1,6 @@
 """End-to-end fitting runs: the fit.py contract, resume after a kill, bad input."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -224,3 +225,67 @@ def test_initialiser_family_fills_unknown_classes(tmp_path):
     assert obs.class_index.tolist() == [prior.class_index("cow"), prior.class_index("cow")]
     obs = job.observations([horse, cow], sizes, [None, None])
     assert obs.class_index.tolist() == [prior.class_index("dog"), prior.class_index("cow")]
+
+
+def _write_sequence(folder, frames=6):
+    """A simple-JSON video of the built-in human (frames in shuffled file order)."""
+    import cv2
+    import torch
+    from pycocotools import mask as mask_utils
+
+    from fitting.synthetic import make_synthetic_sequence
+
+    human = BodyModel(load_model("builtin_human"), torch.float32)
+    syn = make_synthetic_sequence(human, "coco17", frames, seed=5, noise_px=3.0)
+    records = []
+    for t in reversed(range(frames)):  # the file order must not matter, the names do
+        name = f"frame_{t}.png"
+        cv2.imwrite(str(folder / name), np.zeros((256, 256, 3), np.uint8))
+        rle = mask_utils.encode(np.asfortranarray(syn.obs.masks[t].astype(np.uint8)))
+        kp = syn.obs.keypoints[t].numpy()
+        records.append({
+            "image": name, "width": 256, "height": 256, "coordinates": "image_frame",
+            "instances": [{
+                "id": f"f{t}", "layout": "coco17", "class": "person",
+                "keypoints": [[float(x), float(y), 1.0] for x, y in kp],
+                "mask": {"size": [256, 256], "counts": rle["counts"].decode("ascii")},
+            }],
+        })  # fmt: skip
+    ann = folder / "video.json"
+    ann.write_text(json.dumps(records))
+    return ann
+
+
+def test_sequence_run_shares_one_shape_and_resumes_whole(tmp_path):
+    ann = _write_sequence(tmp_path)
+    cfg = fast_cfg(mimic=False, overlays=False, mesh_formats=(), sequence=True, batch_size=2)
+    s = run_fit(ann, tmp_path / "seq", cfg=cfg, progress=False)
+    assert [r["status"] for r in s.records] == ["ok"] * 6
+    betas = [np.load(tmp_path / "seq" / "instances" / f"f{t}.npz")["betas"] for t in range(6)]
+    assert all(np.array_equal(b, betas[0]) for b in betas)  # one batch, one shape
+    # a lost frame makes the resumed run refit the whole sequence (one shape again)
+    mtime = (tmp_path / "seq" / "instances" / "f0.json").stat().st_mtime_ns
+    run_fit(ann, tmp_path / "seq", cfg=cfg, progress=False)  # all finished: nothing refitted
+    assert (tmp_path / "seq" / "instances" / "f0.json").stat().st_mtime_ns == mtime
+    (tmp_path / "seq" / "instances" / "f3.json").unlink()
+    run_fit(ann, tmp_path / "seq", cfg=cfg, progress=False)
+    assert (tmp_path / "seq" / "instances" / "f0.json").stat().st_mtime_ns != mtime
+    again = [np.load(tmp_path / "seq" / "instances" / f"f{t}.npz")["betas"] for t in range(6)]
+    assert all(np.array_equal(b, again[0]) for b in again)
+    free = run_fit(ann, tmp_path / "free", cfg=dataclasses.replace(cfg, sequence=False),
+                   progress=False)  # fmt: skip
+    assert free.aggregate["ok"] == 6
+    loose = [np.load(tmp_path / "free" / "instances" / f"f{t}.npz")["betas"] for t in range(6)]
+    assert not all(np.array_equal(b, loose[0]) for b in loose)
+
+
+def test_sequence_needs_one_instance_per_image(tmp_path):
+    ann = _write_sequence(tmp_path, frames=3)
+    data = json.loads(ann.read_text())
+    twin = json.loads(json.dumps(data[0]["instances"][0]))
+    twin["id"] = "twin"
+    data[0]["instances"].append(twin)
+    ann.write_text(json.dumps(data))
+    cfg = fast_cfg(mimic=False, overlays=False, mesh_formats=(), sequence=True)
+    with pytest.raises(ValueError, match="one human instance per image"):
+        run_fit(ann, tmp_path / "o", cfg=cfg, progress=False)
