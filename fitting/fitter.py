@@ -6,7 +6,9 @@ Stages, for ``B`` independent instances fitted together:
    degrees: facing the camera, side-on both ways, from behind…), a closed-form depth and
    position from the spread of the torso keypoints, then Adam on root orientation and
    translation against the torso/head keypoints. The hypotheses cover the front/back and
-   left/right flips that trap single-start fitters.
+   left/right flips that trap single-start fitters. (nlopt's derivative-free global search,
+   CRS2 then BOBYQA with 3000 evaluations, reaches lower rigid objectives but costs ~1.4 s per
+   instance against ~5 ms here and does not flip less; ``bench/bench_rigid.py``.)
 2. **Select** — a short pose+shape fit of every hypothesis; each instance keeps its
    ``keep_hypotheses`` lowest objectives (optionally adding shape restarts along its class
    prior's principal axes, ``shape_hypothesis_axes``).
