@@ -17,11 +17,10 @@ import argparse
 import platform
 import time
 from datetime import UTC, datetime
-from pathlib import Path
 
 import numpy as np
 import torch
-from timing import time_fn  # bench/timing.py (this folder is on sys.path when run)
+from timing import append_results, time_fn  # bench/timing.py (this folder is on sys.path when run)
 
 from bodymodels import BodyModel, load_model
 from bodymodels.rotations import axis_angle_to_matrix
@@ -286,12 +285,7 @@ def main() -> None:
         for spec, layout in specs:
             speed(spec, layout, cfg, lines)
             time_split(spec, layout, cfg, lines)
-    text = "\n".join(lines)
-    print(text)
-    out = Path(__file__).parent / "results" / "fit.txt"
-    out.parent.mkdir(exist_ok=True)
-    with out.open("a") as fh:
-        fh.write(text + "\n")
+    append_results("fit.txt", lines)
 
 
 if __name__ == "__main__":

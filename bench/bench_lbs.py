@@ -7,10 +7,9 @@ from __future__ import annotations
 
 import platform
 from datetime import UTC, datetime
-from pathlib import Path
 
 import torch
-from timing import time_fn  # bench/timing.py (this folder is on sys.path when run)
+from timing import append_results, time_fn  # bench/timing.py (this folder is on sys.path when run)
 
 from bodymodels import BodyModel, ModelNotFoundError, load_model
 
@@ -40,12 +39,7 @@ def main() -> None:
                 f"{spec:18s} V={model.num_vertices:5d} J={model.num_joints:2d} B={b:3d}  "
                 f"forward {f * 1e3:8.2f} ms  forward+backward {fb * 1e3:8.2f} ms"
             )
-    text = "\n".join(lines)
-    print(text)
-    out = Path(__file__).parent / "results" / "lbs.txt"
-    out.parent.mkdir(exist_ok=True)
-    with out.open("a") as fh:
-        fh.write(text + "\n")
+    append_results("lbs.txt", lines)
 
 
 if __name__ == "__main__":

@@ -27,11 +27,11 @@ import dataclasses
 import platform
 import time
 from datetime import UTC, datetime
-from pathlib import Path
 
 import nlopt
 import numpy as np
 import torch
+from timing import append_results  # bench/timing.py (this folder is on sys.path when run)
 
 from bodymodels import BodyModel, load_model
 from bodymodels.layouts import get_layout
@@ -137,9 +137,7 @@ def main() -> None:
     for spec, layout in (("builtin_human", "coco17"), ("builtin_quadruped", "stanford_extra24")):
         lines.append(compare(spec, layout, args, cfg))
         print(lines[-1])
-    out = Path(__file__).parent / "results" / "rigid.txt"
-    with out.open("a") as fh:
-        fh.write("\n".join(lines) + "\n")
+    append_results("rigid.txt", lines, echo=False)
 
 
 if __name__ == "__main__":

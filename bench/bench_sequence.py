@@ -18,10 +18,10 @@ import dataclasses
 import platform
 import time
 from datetime import UTC, datetime
-from pathlib import Path
 
 import numpy as np
 import torch
+from timing import append_results  # bench/timing.py (this folder is on sys.path when run)
 
 from bodymodels import BodyModel, load_model
 from fitting import BodyFitter, FitConfig
@@ -89,12 +89,7 @@ def main() -> None:
     ]
     for spec, layout in (("builtin_human", "coco17"), ("builtin_quadruped", "stanford_extra24")):
         run(spec, layout, args, lines)
-    text = "\n".join(lines)
-    print(text)
-    out = Path(__file__).parent / "results" / "sequence.txt"
-    out.parent.mkdir(exist_ok=True)
-    with out.open("a") as fh:
-        fh.write(text + "\n")
+    append_results("sequence.txt", lines)
 
 
 if __name__ == "__main__":
