@@ -36,6 +36,16 @@ class LossWeights:
         default=1.0, metadata={"help": "sub-keypoint term of the mimic (other-class) body"}
     )
     silhouette: float = field(default=1.0, metadata={"help": "silhouette negative IoU"})
+    outline: float = field(
+        default=3.0,
+        metadata={
+            "help": "mask outline to mesh distance (robust chamfer, in [0,1); "
+            "fitting.silhouette.outline_term): pulls thin parts such as tails into mask regions "
+            "the IoU's gradient does not reach. Synthetic dogs, held-out tail-end PCK@0.15: 0 "
+            "-> 0.48, 3 -> 0.80; 12 StanfordExtra dogs: 1 -> 0.74, 3 -> 0.76, 10 -> 0.70 held-out "
+            "PCK (0.72 without)"
+        },
+    )
     shape_prior: float = field(
         default=1e-3, metadata={"help": "class-selective shape prior (squared Mahalanobis)"}
     )
@@ -178,6 +188,10 @@ class FitConfig:
     )
     silhouette_resolution: int = field(
         default=128, metadata={"help": "longer side in pixels of the silhouette crop grid"}
+    )
+    outline_sigma: float = field(
+        default=0.1,
+        metadata={"help": "Geman-McClure scale of the outline term, fraction of the grid side"},
     )
     silhouette_sigma: float = field(
         default=0.7, metadata={"help": "soft-silhouette blur in crop-grid pixels"}

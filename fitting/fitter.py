@@ -47,7 +47,7 @@ from fitting.objective import (
 from fitting.optim import BatchedAdam, ConvergenceTracker
 from fitting.parts import part_moves
 from fitting.problem import BodyParams, FitQuality, Observations
-from fitting.silhouette import CropGrid, hard_iou, make_crop_grid, silhouette_term
+from fitting.silhouette import CropGrid, hard_iou, make_crop_grid, outline_term, silhouette_term
 
 __all__ = ["BodyFitter", "FitOutput", "yaw_hypotheses"]
 
@@ -332,10 +332,24 @@ class BodyFitter:
             )
         if grid is not None:
             vpx, depth = project_perspective(out.vertices, focal, tg["principal"])
-            terms["silhouette"] = silhouette_term(
-                vpx, depth, self.model.faces, grid, cfg.silhouette_sigma
-            )
-            total = total + w.silhouette * terms["silhouette"]
+            e_mask, mask_terms = self._mask_energy(vpx, depth, grid)
+            terms.update(mask_terms)
+            total = total + e_mask
+        return total, terms
+
+    def _mask_energy(
+        self, vpx: torch.Tensor, depth: torch.Tensor, grid: CropGrid
+    ) -> tuple[torch.Tensor, dict]:
+        """Weighted silhouette and outline terms (B,) of projected vertices (B,V,2) pixels with
+        depths (B,V) metres against the grids' masks, and the unweighted terms."""
+        cfg, w = self.config, self.config.weights
+        terms = {
+            "silhouette": silhouette_term(vpx, depth, self.model.faces, grid, cfg.silhouette_sigma)
+        }
+        total = w.silhouette * terms["silhouette"]
+        if w.outline > 0:
+            terms["outline"] = outline_term(vpx, depth, grid, cfg.outline_sigma)
+            total = total + w.outline * terms["outline"]
         return total, terms
 
     def _optimise(
@@ -427,8 +441,7 @@ class BodyFitter:
                 rows, grid = sil
                 out = self.model(s.betas[rows], rot[rows], transl[rows])
                 vpx, depth = project_perspective(out.vertices, s.focal[rows], tg["principal"][rows])
-                e_sil = silhouette_term(vpx, depth, self.model.faces, grid, cfg.silhouette_sigma)
-                e = e.index_add(0, rows, w.silhouette * e_sil)
+                e = e.index_add(0, rows, self._mask_energy(vpx, depth, grid)[0])
             if w.temporal > 0 and triples.numel():
                 _, joints = self.model.keypoints(tg["layout"], s.betas, rot, transl)
                 e = e + w.temporal * temporal_term(joints, triples)
