@@ -175,13 +175,13 @@ def time_split(spec: str, layout: str, cfg: FitConfig, lines: list[str]) -> None
     The fit runs once with every optimisation stage recorded (problem count, iterations, its
     state at entry); each stage is then replayed piece by piece at the same sizes: the body
     model (pose -> rotations -> keypoints or mesh, forward and backward), the renderer (soft
-    silhouette and negative IoU of the stage's mesh, forward and backward) and the optimiser
-    (one batched Adam step). "other" is the rest of the measured wall time: objective terms,
-    projection, priors, hypothesis bookkeeping and Python overhead.
+    silhouette, negative IoU and mask-outline term of the stage's mesh, forward and backward)
+    and the optimiser (one batched Adam step). "other" is the rest of the measured wall time:
+    objective terms, projection, priors, hypothesis bookkeeping and Python overhead.
     """
     from fitting.camera import project_perspective
     from fitting.optim import BatchedAdam
-    from fitting.silhouette import silhouette_term
+    from fitting.silhouette import outline_term, silhouette_term
 
     model = BodyModel(load_model(spec), torch.float32)
     shape_prior, limits = default_priors(model)
@@ -231,6 +231,7 @@ def time_split(spec: str, layout: str, cfg: FitConfig, lines: list[str]) -> None
             def render(verts=verts, st=st, tg=tg, grid=grid):
                 vpx, depth = project_perspective(verts, st.focal.detach(), tg["principal"])
                 e = silhouette_term(vpx, depth, model.faces, grid, cfg.silhouette_sigma)
+                e = e + outline_term(vpx, depth, grid, cfg.outline_sigma)
                 e.sum().backward()
 
             cost["renderer"] += it * time_fn(render)

@@ -14,7 +14,9 @@ Stages, for ``B`` independent instances fitted together:
    prior's principal axes, ``shape_hypothesis_axes``).
 3. **Pose + shape** — robust keypoints, class-selective shape prior, pose and joint-limit
    priors, on every kept problem; the lowest final objective wins.
-4. **Silhouette** — the same plus the negative soft IoU, for instances with a mask.
+4. **Silhouette** — for instances with a mask: discrete tail/ear alternatives scored first
+   (:mod:`fitting.parts`), then the same objective plus the negative soft IoU and the
+   mask-outline distance (:func:`fitting.silhouette.outline_term`).
 5. **Sequence** — only for observations with ``sequence_ids``: the frames of each sequence
    take its mean shape (then fixed) and are refined together with the temporal term (squared
    acceleration of the 3D joints) added to their own objectives.

@@ -35,6 +35,7 @@ __all__ = [
     "CropGrid",
     "make_crop_grid",
     "mask_outline",
+    "nearest_vertex_in_grid",
     "outline_term",
     "silhouette_term",
     "hard_iou",
@@ -44,8 +45,6 @@ __all__ = [
 CROP_MARGIN = 1.25
 #: Points sampled along each target mask's outline for :func:`outline_term`.
 OUTLINE_POINTS = 256
-#: Largest number of point-vertex distances computed at once by :func:`outline_term`.
-_CHUNK_ELEMENTS = 1 << 23
 
 
 @dataclass
@@ -191,17 +190,58 @@ def silhouette_term(
     return silhouette_iou_loss(soft, grid.target)
 
 
+def nearest_vertex_in_grid(
+    points: torch.Tensor, verts: torch.Tensor, usable: torch.Tensor, resolution: int
+) -> torch.Tensor:
+    """(B,P) index of a vertex nearest to each point, to within about a grid pixel.
+
+    Each instance's usable vertices are binned into the pixels of the grid extended by
+    ``R/4`` on every side (vertices farther out go to its border pixels), and OpenCV's
+    labelled distance transform gives every pixel its nearest occupied pixel: ``O(V + R²)``
+    per instance instead of the ``O(P V)`` of exact distances (10x faster for 256 points and a
+    3.7k-vertex mesh). The chosen vertex is at most ~2 px farther than the nearest one (when
+    the vertices lie within the extended grid). Instances without usable vertices get 0.
+
+    Args:
+        points: (B,P,2) grid pixels (x right, y down).
+        verts: (B,V,2) grid pixels.
+        usable: (B,V) bool, vertices that may be chosen.
+        resolution: grid side ``R``.
+    """
+    b, p = points.shape[:2]
+    pad = resolution // 4
+    side = resolution + 2 * pad
+    out = np.zeros((b, p), dtype=np.int64)
+    vi = (verts.detach() + pad).floor().clamp(0, side - 1).long().cpu().numpy()
+    pi = (points.detach() + pad).floor().clamp(0, side - 1).long().cpu().numpy()
+    ok = usable.cpu().numpy()
+    for i in range(b):
+        ids = np.flatnonzero(ok[i])
+        if not len(ids):
+            continue
+        owner = np.full((side, side), -1, dtype=np.int64)
+        owner[vi[i, ids, 1], vi[i, ids, 0]] = ids  # one vertex per occupied pixel
+        _, labels = cv2.distanceTransformWithLabels(
+            (owner < 0).astype(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL
+        )
+        zy, zx = np.nonzero(owner >= 0)
+        vertex_of_label = np.zeros(int(labels.max()) + 1, dtype=np.int64)
+        vertex_of_label[labels[zy, zx]] = owner[zy, zx]
+        out[i] = vertex_of_label[labels[pi[i, :, 1], pi[i, :, 0]]]
+    return torch.as_tensor(out, device=points.device)
+
+
 def outline_term(
     verts_px: torch.Tensor, depth: torch.Tensor, grid: CropGrid, sigma: float
 ) -> torch.Tensor:
     """One-sided chamfer distance (B,) from each target's outline to the projected mesh.
 
-    ``mean_p ρ(min_v |o_p - g_v|²) / s²`` with ``o_p`` the outline points, ``g_v`` the
-    projected vertices in grid pixels, ``ρ`` Geman–McClure with scale ``s = sigma · R``, so the
-    value lies in [0, 1): ≈ mean squared distance / s² for near points, → 1 for far ones. The
-    minimum's gradient is that of the nearest vertex (found without gradient, in chunks, so
-    memory stays bounded for large batches). Vertices at or behind the camera never count as
-    nearest. Instances without an outline (``grid.outline_valid`` False) give 0.
+    ``mean_p ρ(|o_p - g_n(p)|²) / s²`` with ``o_p`` the outline points, ``g_n(p)`` the
+    projected vertex nearest to ``o_p`` (:func:`nearest_vertex_in_grid`, found without
+    gradient; the gradient is that of the chosen vertex, as for an exact minimum), both in grid
+    pixels, and ``ρ`` Geman–McClure with scale ``s = sigma · R``. The value lies in [0, 1): ≈
+    mean squared distance / s² for near points, → 1 for far ones. Vertices at or behind the
+    camera are never chosen. Instances without an outline (``grid.outline_valid`` False) give 0.
 
     Args:
         verts_px: (B,V,2) projected vertices, image pixels.
@@ -212,13 +252,7 @@ def outline_term(
     g = grid.to_grid(verts_px)
     pts = grid.outline.to(g.dtype)
     b, p = pts.shape[:2]
-    with torch.no_grad():
-        far = torch.full_like(g, 1e6)
-        gs = torch.where((depth > 1e-3)[..., None], g, far)
-        step = max(1, _CHUNK_ELEMENTS // max(1, p * g.shape[1]))
-        nearest = torch.cat(
-            [torch.cdist(pts[i : i + step], gs[i : i + step]).argmin(-1) for i in range(0, b, step)]
-        )  # (B,P)
+    nearest = nearest_vertex_in_grid(pts, g, depth > 1e-3, grid.resolution)
     near = g.gather(1, nearest[..., None].expand(b, p, 2))
     s = sigma * grid.resolution
     rho = gmof(((pts - near) ** 2).sum(-1), s) / (s * s)

@@ -1,6 +1,6 @@
-"""Crop grids and the mask-outline term (fitting.silhouette): outline sampling, values against a
-slow reference, gradients, chunking, per-sample independence, and that it sees a tail the
-negative IoU barely does."""
+"""Crop grids and the mask-outline term (fitting.silhouette): outline sampling, the approximate
+nearest vertex and the term's value against exact slow references, gradients, per-sample
+independence, and that it ranks tail poses by the mask's tail."""
 
 import math
 
@@ -18,6 +18,7 @@ from fitting.silhouette import (
     OUTLINE_POINTS,
     make_crop_grid,
     mask_outline,
+    nearest_vertex_in_grid,
     outline_term,
     silhouette_term,
 )
@@ -36,8 +37,9 @@ def _grid(outline, valid, resolution=32):
     )
 
 
-def _reference(verts, depth, outline, valid, s):
-    """Loops: mean over outline points of gmof(min over vertices in front of the camera)."""
+def _reference(verts, depth, outline, valid, s, slack=0.0):
+    """Loops: mean over outline points of gmof((min distance + slack)²) over the vertices in
+    front of the camera."""
     out = []
     for b in range(verts.shape[0]):
         if not valid[b]:
@@ -48,8 +50,9 @@ def _reference(verts, depth, outline, valid, s):
             best = math.inf
             for v, z in zip(verts[b].tolist(), depth[b].tolist(), strict=True):
                 if z > 1e-3:
-                    best = min(best, (p[0] - v[0]) ** 2 + (p[1] - v[1]) ** 2)
-            acc += s * s * best / (s * s + best) / (s * s)
+                    best = min(best, math.hypot(p[0] - v[0], p[1] - v[1]))
+            d2 = (best + slack) ** 2
+            acc += d2 / (s * s + d2)
         out.append(acc / outline.shape[1])
     return torch.tensor(out, dtype=torch.float64)
 
@@ -88,19 +91,38 @@ def test_crop_grid_carries_outlines_of_its_targets():
     ]
 
 
+def test_nearest_vertex_in_grid_is_within_two_pixels_of_the_nearest():
+    gen = torch.Generator().manual_seed(0)
+    pts = torch.rand(4, 300, 2, generator=gen, dtype=torch.float64) * 64
+    verts = torch.rand(4, 500, 2, generator=gen, dtype=torch.float64) * 80 - 8  # some off-grid
+    usable = torch.rand(4, 500, generator=gen) > 0.3
+    usable[3] = False
+    got = nearest_vertex_in_grid(pts, verts, usable, 64)
+    assert usable[:3].gather(1, got[:3]).all() and (got[3] == 0).all()
+    d = torch.cdist(pts, verts).masked_fill(~usable[:, None], math.inf)
+    exact = d.min(-1).values[:3]
+    chosen = d[:3].gather(2, got[:3, :, None])[..., 0]
+    assert (chosen - exact).max() < 2.0 and (chosen - exact).mean() < 0.3
+    assert (chosen == exact).float().mean() > 0.5
+
+
 def test_outline_term_matches_slow_reference():
     gen = torch.Generator().manual_seed(0)
-    b, v, p = 3, 7, 5
+    b, v, p = 3, 60, 40
     verts = torch.rand(b, v, 2, generator=gen, dtype=torch.float64) * 32
     depth = torch.rand(b, v, generator=gen, dtype=torch.float64) + 0.5
-    depth[0, :3] = -1.0  # behind the camera: never the nearest
+    depth[0, :30] = -1.0  # behind the camera: never chosen
     outline = torch.rand(b, p, 2, generator=gen, dtype=torch.float64) * 32
     valid = torch.tensor([True, True, False])
     grid = _grid(outline, valid)
     got = outline_term(verts, depth, grid, 0.1)
-    want = _reference(verts, depth, outline, valid, 0.1 * 32)
-    torch.testing.assert_close(got, want, rtol=1e-12, atol=1e-12)
+    s = 0.1 * 32
+    lo = _reference(verts, depth, outline, valid, s)
+    hi = _reference(verts, depth, outline, valid, s, slack=2.0)
+    assert (got >= lo - 1e-12).all() and (got <= hi).all()
     assert got[2] == 0 and (got[:2] > 0).all() and (got < 1).all()
+    # the vertices behind the camera would be nearer to some points if they counted
+    assert not torch.allclose(lo[0], _reference(verts, depth.abs(), outline, valid, s)[0])
 
 
 def test_outline_term_gradcheck():
@@ -113,7 +135,7 @@ def test_outline_term_gradcheck():
     assert torch.autograd.gradcheck(lambda x: outline_term(x, depth, grid, 0.1), (verts,))
 
 
-def test_outline_term_chunks_and_samples_are_independent(monkeypatch):
+def test_outline_term_samples_are_independent():
     gen = torch.Generator().manual_seed(2)
     verts = torch.rand(5, 40, 2, generator=gen, dtype=torch.float64) * 32
     depth = torch.ones(5, 40, dtype=torch.float64)
@@ -121,8 +143,6 @@ def test_outline_term_chunks_and_samples_are_independent(monkeypatch):
         torch.rand(5, 9, 2, generator=gen, dtype=torch.float64) * 32, torch.ones(5, dtype=bool)
     )
     whole = outline_term(verts, depth, grid, 0.1)
-    monkeypatch.setattr(fs, "_CHUNK_ELEMENTS", 1)  # one instance at a time
-    torch.testing.assert_close(outline_term(verts, depth, grid, 0.1), whole, rtol=0, atol=0)
     for i in range(5):
         idx = torch.tensor([i])
         one = outline_term(verts[idx], depth[idx], grid.index(idx), 0.1)
