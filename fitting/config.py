@@ -36,16 +36,6 @@ class LossWeights:
         default=1.0, metadata={"help": "sub-keypoint term of the mimic (other-class) body"}
     )
     silhouette: float = field(default=1.0, metadata={"help": "silhouette negative IoU"})
-    outline: float = field(
-        default=3.0,
-        metadata={
-            "help": "mask outline to mesh distance (robust chamfer, in [0,1); "
-            "fitting.silhouette.outline_term): pulls thin parts such as tails into mask regions "
-            "the IoU's gradient does not reach. Synthetic dogs, held-out tail-end PCK@0.15: 0 "
-            "-> 0.48, 3 -> 0.80; 12 StanfordExtra dogs: 1 -> 0.74, 3 -> 0.76, 10 -> 0.70 held-out "
-            "PCK (0.72 without)"
-        },
-    )
     shape_prior: float = field(
         default=1e-3, metadata={"help": "class-selective shape prior (squared Mahalanobis)"}
     )
@@ -83,11 +73,18 @@ class ClassSettings:
         default=3e-2,
         metadata={"help": "pose prior weight (squared norm of local axis-angle, rad^2)"},
     )
+    outline: float = field(
+        default=3.0,
+        metadata={
+            "help": "weight of the mask-outline term (robust chamfer from the mask's contour to "
+            "the mesh, in [0,1); fitting.silhouette.outline_term) in the silhouette stage"
+        },
+    )
 
 
 def _human_settings() -> ClassSettings:
     return ClassSettings(
-        rigid_iterations=40, keep_hypotheses=1, pose_iterations=130, pose_prior=1e-2
+        rigid_iterations=40, keep_hypotheses=1, pose_iterations=130, pose_prior=1e-2, outline=0.0
     )
 
 
@@ -103,7 +100,9 @@ class FitConfig:
             "apart until shape and pose are free (with the mean shape, 40 pull them to the same "
             "biased orientation); 2 hypotheses finished (PA-MPVPE 3.63 -> 3.39%); 110 pose "
             "iterations (converged: PA-MPVPE unchanged from 130); pose prior 3e-2 (see the "
-            "module docstring)"
+            "module docstring); outline weight 3: it finds tails the IoU does not, held-out "
+            "tail-end PCK@0.15 on 100 synthetic dogs 0.32 -> 0.66 (bench/bench_fit.py), 12 "
+            "StanfordExtra dogs' held-out PCK 0.715 -> 0.736 (weights 1 and 10 did worse there)"
         },
     )
     human: ClassSettings = field(
@@ -113,7 +112,9 @@ class FitConfig:
             "flips 1 -> 3%); 1 hypothesis finished (their keypoints leave depth ambiguities the "
             "objective cannot rank: 2 raised flips 2 -> 3%); 130 pose iterations and pose prior "
             "1e-2 for real COCO people (pseudo-label acceptance: 100 iterations 9/14, 130 11/14; "
-            "prior 3e-2 fits synthetic people better, 63 -> 60 mm, but accepts 8/14)"
+            "prior 3e-2 fits synthetic people better, 63 -> 60 mm, but accepts 8/14); no outline "
+            "term (their keypoints pin every limb: synthetic PA-MPJPE 63.1 -> 63.5 mm with weight "
+            "3, and one more real COCO person rejected)"
         },
     )
     subkeypoint_setting: int = field(

@@ -349,9 +349,9 @@ class BodyFitter:
             "silhouette": silhouette_term(vpx, depth, self.model.faces, grid, cfg.silhouette_sigma)
         }
         total = w.silhouette * terms["silhouette"]
-        if w.outline > 0:
+        if self._class_cfg.outline > 0:
             terms["outline"] = outline_term(vpx, depth, grid, cfg.outline_sigma)
-            total = total + w.outline * terms["outline"]
+            total = total + self._class_cfg.outline * terms["outline"]
         return total, terms
 
     def _optimise(

@@ -10,8 +10,11 @@ import torch
 
 import fitting.silhouette as fs
 from bodymodels import BodyModel, load_model
-from bodymodels.rotations import axis_angle_to_matrix
+from bodymodels.layouts import get_layout
+from bodymodels.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from fitting import BodyFitter, FitConfig
 from fitting.camera import project_perspective
+from fitting.defaults import default_priors
 from fitting.parts import part_moves
 from fitting.render import coverage_mask
 from fitting.silhouette import (
@@ -185,3 +188,58 @@ def test_outline_sees_a_tail_that_the_iou_barely_does(dog):
     )
     line0 = outline_term(vpx, depth, g0, 0.1)
     assert line0[1] < 0.3 * line[1:].min()
+
+
+def test_fitter_weighs_the_outline_by_body_class():
+    """Quadrupeds add ``ClassSettings.outline`` x the outline term to the negative IoU; humans
+    (weight 0 by default) do not compute it."""
+    for spec, layout, weight in (
+        ("builtin_quadruped", "stanford_extra24", 3.0),
+        ("builtin_human", "coco17", 0.0),
+    ):
+        model = BodyModel(load_model(spec), torch.float64)
+        syn = make_synthetic(model, layout, 1, seed=3)
+        grid = make_crop_grid(syn.obs.bbox, syn.obs.masks, 64, torch.float64)
+        out = model(syn.truth.betas, syn.truth.pose, syn.truth.transl)
+        h, w = syn.obs.masks[0].shape
+        principal = torch.tensor([[w / 2, h / 2]], dtype=torch.float64)
+        vpx, depth = project_perspective(out.vertices, syn.truth.focal, principal)
+        fitter = BodyFitter(model)
+        total, terms = fitter._mask_energy(vpx + 5.0, depth, grid)
+        assert fitter._class_cfg.outline == weight
+        if weight:
+            assert terms["outline"] > 0
+            torch.testing.assert_close(total, terms["silhouette"] + weight * terms["outline"])
+        else:
+            assert "outline" not in terms and torch.equal(total, terms["silhouette"])
+
+
+def test_fit_finds_a_curled_tail_only_with_the_outline():
+    """Recovery: a dog seen side-on with its tail curled over its back (150 degrees, not one of
+    the discrete tail moves) and the tail end held out. The outline term brings the fitted tail
+    end to within 0.1 sqrt(mask area) of the truth; the IoU alone leaves it far off."""
+    model = BodyModel(load_model("builtin_quadruped"), torch.float32)
+    shape_prior, limits = default_priors(model)
+    tail = next(p for p in part_moves(model) if p.name == "tail")
+    curled = tail.apply(torch.eye(3).expand(1, model.num_joints, 3, 3), torch.tensor([2]))
+    syn = make_synthetic(
+        model,
+        "stanford_extra24",
+        1,
+        seed=5,
+        class_index=1,
+        yaw=torch.tensor([math.pi / 2]),
+        body_pose=matrix_to_axis_angle(curled[:, 1:]).double(),
+    )
+    obs = syn.obs
+    obs.eval_confidence = obs.confidence.clone()
+    tail_end = get_layout("stanford_extra24").names.index("tail_end")
+    obs.confidence[:, tail_end] = 0.0
+    norm = float(obs.masks[0].sum()) ** 0.5
+    err = {}
+    for weight in (0.0, 3.0):
+        cfg = FitConfig()
+        cfg.quadruped.outline = weight
+        out = BodyFitter(model, cfg, shape_prior, limits).fit(obs)
+        err[weight] = float((out.keypoints_2d[0, tail_end] - obs.keypoints[0, tail_end]).norm())
+    assert err[3.0] < 0.1 * norm < err[0.0] / 3
