@@ -175,9 +175,10 @@ def time_split(spec: str, layout: str, cfg: FitConfig, lines: list[str]) -> None
     The fit runs once with every optimisation stage recorded (problem count, iterations, its
     state at entry); each stage is then replayed piece by piece at the same sizes: the body
     model (pose -> rotations -> keypoints or mesh, forward and backward), the renderer (soft
-    silhouette, negative IoU and mask-outline term of the stage's mesh, forward and backward)
-    and the optimiser (one batched Adam step). "other" is the rest of the measured wall time:
-    objective terms, projection, priors, hypothesis bookkeeping and Python overhead.
+    silhouette, negative IoU and, where weighted, mask-outline term of the stage's mesh,
+    forward and backward) and the optimiser (one batched Adam step). "other" is the rest of
+    the measured wall time: objective terms, projection, priors, hypothesis bookkeeping and
+    Python overhead.
     """
     from fitting.camera import project_perspective
     from fitting.optim import BatchedAdam
@@ -208,6 +209,7 @@ def time_split(spec: str, layout: str, cfg: FitConfig, lines: list[str]) -> None
     finally:
         BodyFitter._optimise = orig
     cost = {"body model": 0.0, "renderer": 0.0, "optimiser": 0.0}
+    outline_weight = (cfg.human if model.body_class == "human" else cfg.quadruped).outline
     for sg in stages:
         st, tg, grid, it = sg["st"], sg["tg"], sg["grid"], sg["iters"]
         x = st.x.clone().requires_grad_(True)
@@ -231,7 +233,8 @@ def time_split(spec: str, layout: str, cfg: FitConfig, lines: list[str]) -> None
             def render(verts=verts, st=st, tg=tg, grid=grid):
                 vpx, depth = project_perspective(verts, st.focal.detach(), tg["principal"])
                 e = silhouette_term(vpx, depth, model.faces, grid, cfg.silhouette_sigma)
-                e = e + outline_term(vpx, depth, grid, cfg.outline_sigma)
+                if outline_weight > 0:
+                    e = e + outline_weight * outline_term(vpx, depth, grid, cfg.outline_sigma)
                 e.sum().backward()
 
             cost["renderer"] += it * time_fn(render)

@@ -1,4 +1,4 @@
-"""Silhouette targets on a per-instance crop grid, and the silhouette objective term.
+"""Silhouette targets on a per-instance crop grid, and the silhouette objective terms.
 
 The soft silhouette is rendered on a square grid of ``R x R`` pixels covering the instance's
 bbox (enlarged by :data:`CROP_MARGIN`), not on the full image: the cost then depends on the
@@ -8,14 +8,13 @@ Two terms compare the mesh with the target mask:
 
 - :func:`silhouette_term`, the paper's negative soft IoU. Its gradient lives within a few blur
   widths of the rendered outline, so a thin part that lies wholly outside its mask region (a
-  tail fitted hanging down while the mask's tail points up) gets no pull towards it, and a
-  candidate that puts it there barely changes the IoU.
+  tail fitted hanging down while the mask's tail curls up) gets no pull towards it.
 - :func:`outline_term`, a one-sided chamfer distance from the mask's outline to the mesh: each
   of :data:`OUTLINE_POINTS` points along the target's outer contour is charged its robust
   squared distance to the nearest projected vertex. Uncovered mask regions then cost in
   proportion to how far the mesh is from them, which is what lets the fitter find tails
-  (held-out tail-end PCK on synthetic dogs 0.48 -> 0.80, ``bench/bench_fit.py``). The other
-  direction (mesh outside the mask) is left to the IoU term.
+  (held-out tail-end PCK@0.15 over 100 synthetic dogs 0.32 -> 0.66, ``bench/bench_fit.py``).
+  The other direction (mesh outside the mask) is left to the IoU term.
 """
 
 from __future__ import annotations
