@@ -204,16 +204,18 @@ def nearest_vertex_in_grid(
     Args:
         points: (B,P,2) grid pixels (x right, y down).
         verts: (B,V,2) grid pixels.
-        usable: (B,V) bool, vertices that may be chosen.
+        usable: (B,V) bool, vertices that may be chosen (non-finite ones never are).
         resolution: grid side ``R``.
     """
     b, p = points.shape[:2]
     pad = resolution // 4
     side = resolution + 2 * pad
     out = np.zeros((b, p), dtype=np.int64)
-    vi = (verts.detach() + pad).floor().clamp(0, side - 1).long().cpu().numpy()
+    finite = torch.isfinite(verts.detach()).all(-1)
+    vi = (verts.detach().nan_to_num(0.0, 0.0, 0.0) + pad).floor().clamp(0, side - 1)
+    vi = vi.long().cpu().numpy()
     pi = (points.detach() + pad).floor().clamp(0, side - 1).long().cpu().numpy()
-    ok = usable.cpu().numpy()
+    ok = (usable & finite).cpu().numpy()
     for i in range(b):
         ids = np.flatnonzero(ok[i])
         if not len(ids):

@@ -100,9 +100,13 @@ def test_nearest_vertex_in_grid_is_within_two_pixels_of_the_nearest():
     verts = torch.rand(4, 500, 2, generator=gen, dtype=torch.float64) * 80 - 8  # some off-grid
     usable = torch.rand(4, 500, generator=gen) > 0.3
     usable[3] = False
+    verts[0, :5] = float("nan")  # non-finite vertices are never chosen
+    verts[1, :5] = float("inf")
     got = nearest_vertex_in_grid(pts, verts, usable, 64)
+    assert (got[:2] >= 5).all()
     assert usable[:3].gather(1, got[:3]).all() and (got[3] == 0).all()
-    d = torch.cdist(pts, verts).masked_fill(~usable[:, None], math.inf)
+    usable &= torch.isfinite(verts).all(-1)
+    d = torch.cdist(pts, verts.nan_to_num(0.0, 0.0, 0.0)).masked_fill(~usable[:, None], math.inf)
     exact = d.min(-1).values[:3]
     chosen = d[:3].gather(2, got[:3, :, None])[..., 0]
     assert (chosen - exact).max() < 2.0 and (chosen - exact).mean() < 0.3
