@@ -14,6 +14,7 @@ what keypoints and silhouette determine of those parts with an exact model.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import platform
 import time
 from datetime import UTC, datetime
@@ -39,12 +40,28 @@ def forward_axis(pose_root: torch.Tensor) -> torch.Tensor:
 
 
 def recovery(
-    spec: str, layout: str, cases: int, batch: int, cfg: FitConfig, lines: list[str], seed: int = 0
+    spec: str,
+    layout: str,
+    cases: int,
+    batch: int,
+    cfg: FitConfig,
+    lines: list[str],
+    seed: int = 0,
+    truth_start: bool = False,
 ):
+    """Synthetic recovery of ``cases`` random bodies. With ``truth_start`` (humans) every case
+    is also fitted from its true parameters (no hypotheses, true translation): the error that
+    fit ends at, how often its objective is the lower one, and the error of taking, per case,
+    whichever of the two fits has the lower objective (what a perfect search of this objective
+    would give)."""
     model = BodyModel(load_model(spec), torch.float32)
     shape_prior, limits = default_priors(model)
     fitter = BodyFitter(model, cfg, shape_prior, limits)
+    from_truth = BodyFitter(
+        model, dataclasses.replace(cfg, init_with_hypotheses=False), shape_prior, limits
+    )
     ious, pa, pa14, flips, kp_err, t_total = [], [], [], [], [], 0.0
+    pa_truth, truth_lower = [], []
     rng = np.random.default_rng(seed)
     for k, start in enumerate(range(0, cases, batch)):
         n = min(batch, cases - start)
@@ -81,6 +98,15 @@ def recovery(
             pa14 += (
                 pa_mpjpe(fit.joints[:, LSP_LIKE].double(), syn.joints[:, LSP_LIKE]) * 1000
             ).tolist()
+            if truth_start:
+                ref = from_truth.fit(syn.obs, init=syn.truth, keep_translation=True)
+                with torch.no_grad():
+                    p = ref.params
+                    j = model(p.betas.float(), p.pose.float(), p.transl.float()).joints
+                pa_truth += (pa_mpjpe(j[:, :22].double(), syn.joints[:, :22]) * 1000).tolist()
+                truth_lower += [
+                    r.loss < q.loss for r, q in zip(ref.quality, out.quality, strict=True)
+                ]
         cos = (
             forward_axis(out.params.pose[:, 0].double()) * forward_axis(syn.truth.pose[:, 0])
         ).sum(-1)
@@ -99,6 +125,14 @@ def recovery(
         lines.append(
             f"  PA-MPJPE on the 14 limb/neck/head joints (LSP-style): mean "
             f"{np.mean(pa14):.1f} median {np.median(pa14):.1f} mm"
+        )
+    if pa_truth:
+        best = np.where(truth_lower, pa_truth, pa_arr)
+        lines.append(
+            f"  started at the truth: PA-MPJPE mean {np.mean(pa_truth):.1f} median "
+            f"{np.median(pa_truth):.1f} mm, lower objective than the default fit in "
+            f"{np.mean(truth_lower) * 100:.0f}% of cases; the lower-objective fit of the two: "
+            f"mean {best.mean():.1f} median {np.median(best):.1f} mm"
         )
 
 
@@ -266,6 +300,11 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1, help="torch threads (default: %(default)s)")
     ap.add_argument("--speed-only", action="store_true", help="skip the recovery part")
     ap.add_argument("--recovery-only", action="store_true", help="skip the speed part")
+    ap.add_argument(
+        "--truth-start",
+        action="store_true",
+        help="humans: also fit every case from its true parameters (the objective's floor)",
+    )
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     cfg = FitConfig()
@@ -282,7 +321,7 @@ def main() -> None:
             ("builtin_human", "coco17"),
             ("builtin_human", "body25"),
         ):
-            recovery(spec, layout, cases, args.batch, cfg, lines, args.seed)
+            recovery(spec, layout, cases, args.batch, cfg, lines, args.seed, args.truth_start)
         held_out_parts(cases, args.batch, cfg, lines, args.seed)
     if not (args.quick or args.recovery_only):
         specs = (("builtin_quadruped", "stanford_extra24"), ("builtin_human", "coco17"))
