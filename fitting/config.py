@@ -80,11 +80,24 @@ class ClassSettings:
             "the mesh, in [0,1); fitting.silhouette.outline_term) in the silhouette stage"
         },
     )
+    shape_hypothesis_axes: int = field(
+        default=0,
+        metadata={
+            "help": "after the selection, the best hypothesis is also restarted with its shape "
+            "moved by ±shape_hypothesis_sigma along this many leading principal axes of its "
+            "class's shape prior (2 starts per axis; the lowest final objective wins)"
+        },
+    )
 
 
 def _human_settings() -> ClassSettings:
     return ClassSettings(
-        rigid_iterations=40, keep_hypotheses=1, pose_iterations=130, pose_prior=1e-2, outline=0.0
+        rigid_iterations=40,
+        keep_hypotheses=1,
+        pose_iterations=130,
+        pose_prior=1e-2,
+        outline=0.0,
+        shape_hypothesis_axes=2,
     )
 
 
@@ -102,7 +115,9 @@ class FitConfig:
             "iterations (converged: PA-MPVPE unchanged from 130); pose prior 3e-2 (see the "
             "module docstring); outline weight 3: it finds tails the IoU does not, held-out "
             "tail-end PCK@0.15 on 100 synthetic dogs 0.32 -> 0.66 (bench/bench_fit.py), 12 "
-            "StanfordExtra dogs' held-out PCK 0.715 -> 0.736 (weights 1 and 10 did worse there)"
+            "StanfordExtra dogs' held-out PCK 0.715 -> 0.736 (weights 1 and 10 did worse there); "
+            "no shape restarts (2 axes lower PA-MPVPE by ~4% with keep_hypotheses=3, but the "
+            "pose+shape stage then fits 7 problems per image instead of 2)"
         },
     )
     human: ClassSettings = field(
@@ -114,7 +129,9 @@ class FitConfig:
             "1e-2 for real COCO people (pseudo-label acceptance: 100 iterations 9/14, 130 11/14; "
             "prior 3e-2 fits synthetic people better, 63 -> 60 mm, but accepts 8/14); no outline "
             "term (their keypoints pin every limb: synthetic PA-MPJPE 63.1 -> 63.5 mm with weight "
-            "3, and one more real COCO person rejected)"
+            "3, and one more real COCO person rejected); shape restarts along 2 axes: a wrong "
+            "body shape makes foreshortened limbs lean in depth, PA-MPJPE 63.1 -> 60.3 mm "
+            "(COCO-17), 43.2 -> 40.5 mm (BODY-25) for 5 problems per image instead of 1"
         },
     )
     subkeypoint_setting: int = field(
@@ -130,16 +147,6 @@ class FitConfig:
     select_iterations: int = field(
         default=40,
         metadata={"help": "pose+shape iterations run on every hypothesis before choosing one"},
-    )
-    shape_hypothesis_axes: int = field(
-        default=0,
-        metadata={
-            "help": "after the selection, the best hypothesis is also restarted with its shape "
-            "moved by ±shape_hypothesis_sigma along this many leading principal axes of its "
-            "class's shape prior (2 starts per axis; the lowest final objective wins). 2 axes "
-            "lower the synthetic quadruped PA-MPVPE by ~4% (with keep_hypotheses=3) but the "
-            "pose+shape stage then fits 7 problems per image instead of 2 (bench/bench_fit.py)"
-        },
     )
     shape_hypothesis_sigma: float = field(
         default=1.5, metadata={"help": "step of those shape restarts, in prior standard deviations"}

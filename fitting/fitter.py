@@ -11,7 +11,7 @@ Stages, for ``B`` independent instances fitted together:
    instance against ~5 ms here and does not flip less; ``bench/bench_rigid.py``.)
 2. **Select** — a short pose+shape fit of every hypothesis; each instance keeps its
    ``keep_hypotheses`` lowest objectives (optionally adding shape restarts along its class
-   prior's principal axes, ``shape_hypothesis_axes``).
+   prior's principal axes, ``ClassSettings.shape_hypothesis_axes``).
 3. **Pose + shape** — robust keypoints, class-selective shape prior, pose and joint-limit
    priors, on every kept problem; the lowest final objective wins.
 4. **Silhouette** — for instances with a mask: discrete tail/ear alternatives scored first
@@ -274,7 +274,7 @@ class BodyFitter:
         ``±sigma`` along the leading principal axes of each instance's class prior (of the
         class given, the most probable one, or the best-fitting one; N(0, I) without a prior).
         """
-        n_axes = min(self.config.shape_hypothesis_axes, self.model.num_betas)
+        n_axes = min(self._class_cfg.shape_hypothesis_axes, self.model.num_betas)
         nb, s = betas.shape
         if n_axes <= 0:
             return betas.new_zeros(nb, 0, s)

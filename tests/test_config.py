@@ -36,7 +36,7 @@ def test_every_field_has_help_and_cli_round_trip(tmp_path):
     assert cfg.holdout == ("chin", "13") and cfg.mimic is False and cfg.layout is None
     assert cfg.fit.yaw_hypotheses == 4 and cfg.fit.weights.silhouette == 0.5
     assert config_from_args(RunConfig, ap.parse_args([])) == RunConfig()
-    assert "--fit-shape-hypothesis-axes" in ap.format_help()  # help texts format (% escaped)
+    assert "--fit-human-shape-hypothesis-axes" in ap.format_help()  # help texts format (% escaped)
     # per-class settings: one nested type, two defaults, each overridable on its own
     assert args.fit__human__rigid_iterations == 40 and args.fit__quadruped__rigid_iterations == 10
     two = ap.parse_args(["--fit-human-pose-prior", "0.5", "--fit-quadruped-keep-hypotheses", "3"])

@@ -174,8 +174,8 @@ def test_shape_restarts_never_end_higher(tiny):
     """The shape restarts are extra problems next to the kept hypotheses, whose trajectories
     they do not change; the lowest final objective can only be lower with them."""
     syn = make_synthetic(tiny, "coco17", 4, seed=9, masks=False)
-    cfg0 = dataclasses.replace(FAST, shape_hypothesis_axes=0)
-    cfg2 = dataclasses.replace(FAST, shape_hypothesis_axes=2)
+    cfg0 = dataclasses.replace(FAST, human=dataclasses.replace(FAST.human, shape_hypothesis_axes=0))
+    cfg2 = dataclasses.replace(FAST, human=dataclasses.replace(FAST.human, shape_hypothesis_axes=2))
     base = BodyFitter(tiny, cfg0).fit(syn.obs)
     more = BodyFitter(tiny, cfg2).fit(syn.obs)
     for q0, q2 in zip(base.quality, more.quality, strict=True):
@@ -192,7 +192,11 @@ def test_shape_restart_offsets_follow_the_class_prior(tiny):
     means = rng.normal(size=(2, s))
     covs = np.stack([np.diag(rng.uniform(0.2, 2.0, s)) for _ in range(2)])
     prior = ClassShapePrior(["cat", "dog"], means, covs, dtype=torch.float64)
-    cfg = dataclasses.replace(FAST, shape_hypothesis_axes=2, shape_hypothesis_sigma=1.5)
+    cfg = dataclasses.replace(
+        FAST,
+        human=dataclasses.replace(FAST.human, shape_hypothesis_axes=2),
+        shape_hypothesis_sigma=1.5,
+    )
     fitter = BodyFitter(tiny, cfg, shape_prior=prior)
     betas = torch.as_tensor(np.stack([means[1], means[0], means[1]]))  # 3 instances
     nh = 2  # problems per instance in the task dict
