@@ -95,15 +95,21 @@ class DeMRFitter:
             c: BodyFitter(m, self.config, shape_priors.get(c), joint_limits.get(c))
             for c, m in models.items()
         }
+        # the mimic body: one start from the primary's camera, a short pose+shape fit to the
+        # sub-keypoints, no shape restarts
         mimic_cfg = dataclasses.replace(
             self.config,
             silhouette_iterations=0,
             select_iterations=0,
             human=dataclasses.replace(
-                self.config.human, pose_iterations=self.config.mimic_iterations
+                self.config.human,
+                pose_iterations=self.config.mimic_iterations,
+                shape_hypothesis_axes=0,
             ),
             quadruped=dataclasses.replace(
-                self.config.quadruped, pose_iterations=self.config.mimic_iterations
+                self.config.quadruped,
+                pose_iterations=self.config.mimic_iterations,
+                shape_hypothesis_axes=0,
             ),
             min_keypoints=3,
             init_with_hypotheses=False,

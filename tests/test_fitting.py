@@ -295,3 +295,25 @@ def test_class_settings_follow_the_body_class():
         spent = [a - b for a, b in zip(n, short, strict=True)]
         assert spent == [FAST.human.pose_iterations - 5] * 2
     model.body_class = "human"
+
+
+def test_mimic_fitters_take_one_short_start_without_shape_restarts():
+    """The mimic body is fitted once from the primary's camera for ``mimic_iterations``: no
+    hypothesis selection, silhouette or shape restarts, whatever the primary's settings."""
+    from bodymodels import load_model
+    from fitting.config import FitConfig
+    from fitting.pipeline import DeMRFitter
+
+    models = {
+        "human": BodyModel(load_model("builtin_human")),
+        "quadruped": BodyModel(load_model("builtin_quadruped")),
+    }
+    cfg = FitConfig()
+    cfg.quadruped.shape_hypothesis_axes = 3
+    pipe = DeMRFitter(models, cfg)
+    assert pipe.fitters["human"]._class_cfg.shape_hypothesis_axes == 2
+    assert pipe.fitters["quadruped"]._class_cfg.shape_hypothesis_axes == 3
+    for fitter in pipe.mimic_fitters.values():
+        own = fitter._class_cfg
+        assert own.shape_hypothesis_axes == 0 and own.pose_iterations == cfg.mimic_iterations
+        assert fitter.config.silhouette_iterations == 0 and fitter.config.select_iterations == 0
