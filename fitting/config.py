@@ -97,7 +97,7 @@ def _human_settings() -> ClassSettings:
         pose_iterations=130,
         pose_prior=1e-2,
         outline=0.0,
-        shape_hypothesis_axes=2,
+        shape_hypothesis_axes=1,
     )
 
 
@@ -129,9 +129,10 @@ class FitConfig:
             "1e-2 for real COCO people (pseudo-label acceptance: 100 iterations 9/14, 130 11/14; "
             "prior 3e-2 fits synthetic people better, 63 -> 60 mm, but accepts 8/14); no outline "
             "term (their keypoints pin every limb: synthetic PA-MPJPE 63.1 -> 63.5 mm with weight "
-            "3, and one more real COCO person rejected); shape restarts along 2 axes: a wrong "
-            "body shape makes foreshortened limbs lean in depth, PA-MPJPE 63.1 -> 60.3 mm "
-            "(COCO-17), 43.2 -> 40.5 mm (BODY-25) for 5 problems per image instead of 1"
+            "3, and one more real COCO person rejected); shape restarts along the leading axis: "
+            "a wrong body size makes limbs lean in depth to match their 2D lengths, PA-MPJPE "
+            "63.1 -> 60.3 mm (COCO-17), 43.2 -> 40.5 mm (BODY-25) for 3 problems per image "
+            "instead of 1 (2 axes, 5 problems: the same errors)"
         },
     )
     subkeypoint_setting: int = field(

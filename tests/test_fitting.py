@@ -311,7 +311,7 @@ def test_mimic_fitters_take_one_short_start_without_shape_restarts():
     cfg = FitConfig()
     cfg.quadruped.shape_hypothesis_axes = 3
     pipe = DeMRFitter(models, cfg)
-    assert pipe.fitters["human"]._class_cfg.shape_hypothesis_axes == 2
+    assert pipe.fitters["human"]._class_cfg.shape_hypothesis_axes == 1
     assert pipe.fitters["quadruped"]._class_cfg.shape_hypothesis_axes == 3
     for fitter in pipe.mimic_fitters.values():
         own = fitter._class_cfg
