@@ -15,13 +15,15 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import platform
 import time
-from datetime import UTC, datetime
 
 import numpy as np
 import torch
-from timing import append_results, time_fn  # bench/timing.py (this folder is on sys.path when run)
+from timing import (  # bench/timing.py (this folder is on sys.path when run)
+    append_results,
+    run_header,
+    time_fn,
+)
 
 from bodymodels import BodyModel, load_model
 from bodymodels.rotations import axis_angle_to_matrix
@@ -308,11 +310,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     cfg = FitConfig()
-    stamp = datetime.now(UTC).isoformat(timespec="seconds")
-    lines = [
-        f"# {stamp} {platform.machine()} threads={torch.get_num_threads()} "
-        f"torch={torch.__version__} config=defaults case-set={args.seed}"
-    ]
+    lines = [run_header(f"config=defaults case-set={args.seed}")]
     cases = 20 if args.quick else args.cases
     if not args.speed_only:
         # BODY-25 adds feet and ears to COCO-17

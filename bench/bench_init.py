@@ -21,13 +21,12 @@ Appends to bench/results/init.txt.
 from __future__ import annotations
 
 import argparse
-import platform
 import time
-from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
 import torch
+from timing import append_results, run_header  # bench/timing.py (on sys.path when run)
 
 from bodymodels import BodyModel, load_model
 from bodymodels.layouts import get_layout
@@ -156,11 +155,15 @@ def synthetic(args, lines):
             fams = sorted({true_cls[i] for i in sel})
             lines.append(f"{body} {'/'.join(fams)} ({layout}), {len(sel)} scenes, {unit}:")
             for name, r in rows.items():
-                s = (f"  {name:20s} error mean {r['err'].mean():6.2f} median "
-                     f"{r['err'].median():6.2f}; flips {r['flip'].double().mean() * 100:4.1f}%")
+                s = (
+                    f"  {name:20s} error mean {r['err'].mean():6.2f} median "
+                    f"{r['err'].median():6.2f}; flips {r['flip'].double().mean() * 100:4.1f}%"
+                )
                 if "iou" in r:
-                    s += (f"; IoU {r['iou'].mean():.3f}; iterations {r['iters'].mean():.0f}; "
-                          f"{r['time']:.2f} s/scene")
+                    s += (
+                        f"; IoU {r['iou'].mean():.3f}; iterations {r['iters'].mean():.0f}; "
+                        f"{r['time']:.2f} s/scene"
+                    )
                 if r.get("won") is not None:
                     s += f"; regressor start chosen {r['won'].double().mean() * 100:.0f}%"
                 lines.append(s)  # fmt: skip
@@ -204,19 +207,11 @@ def main() -> None:
     ap.add_argument("--no-real", action="store_true", help="skip the StanfordExtra sample")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    lines = [
-        f"# {datetime.now(UTC).isoformat(timespec='seconds')} {platform.machine()} "
-        f"threads={args.threads} torch={torch.__version__} checkpoint={args.checkpoint}"
-    ]
+    lines = [run_header(f"checkpoint={args.checkpoint}")]
     synthetic(args, lines)
     if not args.no_real:
         real(args, lines)
-    text = "\n".join(lines) + "\n"
-    out = ROOT / "bench" / "results" / "init.txt"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with out.open("a") as f:
-        f.write(text)
-    print(text, end="")
+    append_results("init.txt", lines)
 
 
 if __name__ == "__main__":

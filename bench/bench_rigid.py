@@ -24,14 +24,15 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import platform
 import time
-from datetime import UTC, datetime
 
 import nlopt
 import numpy as np
 import torch
-from timing import append_results  # bench/timing.py (this folder is on sys.path when run)
+from timing import (  # bench/timing.py (this folder is on sys.path when run)
+    append_results,
+    run_header,
+)
 
 from bodymodels import BodyModel, load_model
 from bodymodels.layouts import get_layout
@@ -130,10 +131,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     cfg = rigid_only(FitConfig())
-    stamp = datetime.now(UTC).isoformat(timespec="seconds")
-    lines = [f"# {stamp} {platform.machine()} threads={torch.get_num_threads()} "
-             f"torch={torch.__version__} nlopt={nlopt.__version__} cases={args.cases} "
-             f"evals={args.evals}"]  # fmt: skip
+    lines = [run_header(f"nlopt={nlopt.__version__} cases={args.cases} evals={args.evals}")]
     for spec, layout in (("builtin_human", "coco17"), ("builtin_quadruped", "stanford_extra24")):
         lines.append(compare(spec, layout, args, cfg))
         print(lines[-1])

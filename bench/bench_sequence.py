@@ -15,13 +15,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import platform
 import time
-from datetime import UTC, datetime
 
 import numpy as np
 import torch
-from timing import append_results  # bench/timing.py (this folder is on sys.path when run)
+from timing import (  # bench/timing.py (this folder is on sys.path when run)
+    append_results,
+    run_header,
+)
 
 from bodymodels import BodyModel, load_model
 from fitting import BodyFitter, FitConfig
@@ -80,12 +81,11 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     cfg = FitConfig()
-    stamp = datetime.now(UTC).isoformat(timespec="seconds")
     lines = [
-        f"# {stamp} {platform.machine()} threads={torch.get_num_threads()} "
-        f"torch={torch.__version__} sequences={args.sequences}x{args.frames} "
-        f"noise={args.noise}px temporal={cfg.weights.temporal} "
-        f"sequence_iterations={cfg.sequence_iterations}"
+        run_header(
+            f"sequences={args.sequences}x{args.frames} noise={args.noise}px "
+            f"temporal={cfg.weights.temporal} sequence_iterations={cfg.sequence_iterations}"
+        )
     ]
     for spec, layout in (("builtin_human", "coco17"), ("builtin_quadruped", "stanford_extra24")):
         run(spec, layout, args, lines)

@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import platform
 import time
+from datetime import UTC, datetime
 from pathlib import Path
+
+import torch
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -15,6 +19,16 @@ def time_fn(fn, repeats: int = 20) -> float:
     for _ in range(repeats):
         fn()
     return (time.perf_counter() - t0) / repeats
+
+
+def run_header(details: str) -> str:
+    """The first line of a results block: UTC time, machine, torch threads and version, then
+    ``details`` (the run's settings)."""
+    stamp = datetime.now(UTC).isoformat(timespec="seconds")
+    return (
+        f"# {stamp} {platform.machine()} threads={torch.get_num_threads()} "
+        f"torch={torch.__version__} {details}"
+    )
 
 
 def append_results(name: str, lines: list[str], echo: bool = True) -> None:
