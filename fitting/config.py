@@ -42,6 +42,14 @@ class LossWeights:
     joint_limits: float = field(
         default=1e-2, metadata={"help": "joint-limit penalty (squared hinge, rad^2)"}
     )
+    learned_pose_prior: float = field(
+        default=1e-3,
+        metadata={
+            "help": "pose prior from priors/ (squared Mahalanobis distance; twice the NLL for "
+            "mixtures) on the joints it covers, when one is given; 1e-3 as the shape prior's, "
+            "from the same noise model"
+        },
+    )
     temporal: float = field(
         default=10.0,
         metadata={

@@ -1,12 +1,13 @@
-"""Default priors for a body model: the shipped class-selective shape prior and joint limits."""
+"""Priors for a body model: the shipped defaults, or prior files a user built."""
 
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 from bodymodels.model import BodyModel
 
-__all__ = ["default_priors"]
+__all__ = ["default_priors", "model_priors"]
 
 log = logging.getLogger(__name__)
 
@@ -35,3 +36,48 @@ def default_priors(model: BodyModel):
         log.warning("%s; fitting without joint limits", exc)
         limits = None
     return shape, limits
+
+
+def model_priors(
+    model: BodyModel, shape_path: str | Path | None = None, pose_path: str | Path | None = None
+):
+    """(shape_prior or None, joint_limits or None, pose_prior or None) for ``model``.
+
+    Args:
+        model: the body model the priors are for.
+        shape_path: a shape prior file (``scripts/build_priors.py``) replacing the shipped
+            default of :func:`default_priors`; refused when built for another model or with
+            fewer betas than the model (more are truncated: the marginal of the leading ones).
+        pose_path: a pose prior file (``scripts/build_priors.py pose-fits`` or
+            ``smal-official --pose``) for the joints it covers; None: the fitter's L2 prior.
+
+    Raises:
+        FileNotFoundError: a given file does not exist.
+        ValueError: a file is unreadable or does not fit the model (the message says why).
+    """
+    from priors.io import load_pose_prior, load_shape_prior
+
+    shape, limits = default_priors(model)
+    dtype = model.v_template.dtype
+    if shape_path is not None:
+        shape = load_shape_prior(_existing(shape_path, "shape"), model.name, dtype)
+        if shape.dim < model.num_betas:
+            raise ValueError(
+                f"{shape_path}: shape prior over {shape.dim} betas; model {model.name!r} has "
+                f"{model.num_betas}"
+            )
+        if shape.dim > model.num_betas:
+            shape = shape.truncated(model.num_betas)
+    pose = None
+    if pose_path is not None:
+        pose = load_pose_prior(_existing(pose_path, "pose"), model.name, dtype)
+    return shape, limits, pose
+
+
+def _existing(path: str | Path, what: str) -> Path:
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(
+            f"{what} prior file {p} does not exist (build one with scripts/build_priors.py)"
+        )
+    return p

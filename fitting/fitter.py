@@ -211,10 +211,21 @@ class BodyFitter:
         shape_prior: a class-selective prior (``priors.ClassShapePrior``) over this model's
             betas, or None for a standard normal prior (betas ~ N(0, I)).
         joint_limits: a ``priors.JointLimitPrior`` for this model's joints, or None.
+        pose_prior: a ``priors.PosePrior`` in this model's joint frames (e.g. learned from fits,
+            ``priors.build.fit_pose_prior``; SMAL's walking prior; SMPLify's mixture), or None.
+            The joints it covers are charged its energy (weight
+            ``LossWeights.learned_pose_prior``) instead of the class's L2 pose prior; the
+            others keep the L2 prior. It must leave the root (joint 0) out. Move it to the
+            model's device first.
     """
 
     def __init__(
-        self, model: BodyModel, config: FitConfig | None = None, shape_prior=None, joint_limits=None
+        self,
+        model: BodyModel,
+        config: FitConfig | None = None,
+        shape_prior=None,
+        joint_limits=None,
+        pose_prior=None,
     ) -> None:
         self.model = model
         self.config = config or FitConfig()
@@ -225,6 +236,49 @@ class BodyFitter:
         human = model.body_class == "human"
         self._class_cfg = self.config.human if human else self.config.quadruped
         self._pose_weight = self._class_cfg.pose_prior
+        self.pose_prior, self._l2_joints, self._pose_nll_floor = None, None, 0.0
+        if pose_prior is not None:
+            self._use_pose_prior(pose_prior)
+
+    def _use_pose_prior(self, prior) -> None:
+        """Check ``prior`` against the model; the L2 prior keeps only the joints it leaves."""
+        nj, where = self.model.num_joints, f"pose prior ({prior.provenance or 'no provenance'})"
+        if prior.num_model_joints is not None and prior.num_model_joints != nj:
+            raise ValueError(
+                f"{where} is for a model of {prior.num_model_joints} joints; "
+                f"{self.model.name!r} has {nj}"
+            )
+        if prior.model_name and prior.model_name != self.model.name:
+            raise ValueError(
+                f"{where} was built for model {prior.model_name!r}, not {self.model.name!r}"
+            )
+        if prior.model_kind and prior.model_kind != self.model.kind:
+            raise ValueError(
+                f"{where} is for the {prior.model_kind!r} kinematic tree; {self.model.name!r} "
+                f"is {self.model.kind!r}"
+            )
+        if 0 in prior.joints or max(prior.joints) >= nj:
+            raise ValueError(
+                f"{where} covers joints {prior.joints}: it must leave out the root (0), which "
+                f"the fitter keeps free, and stay below {nj}"
+            )
+        self.pose_prior = prior.to(dtype=self.dtype)
+        self._pose_nll_floor = float(self.pose_prior.nll_const[0].min())
+        keep = torch.ones(nj - 1, dtype=self.dtype, device=self.model.v_template.device)
+        keep[torch.as_tensor(prior.joints) - 1] = 0.0
+        self._l2_joints = keep
+
+    def _pose_energy(self, body_aa: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Pose prior terms of (B,J-1,3) local axis-angle (radians): ``pose``, the squared
+        norm over the joints no learned prior covers, and ``learned_pose``, twice the learned
+        prior's (max-mixture) negative log-likelihood above its minimum over components'
+        means — the squared Mahalanobis distance for one Gaussian (absent without one)."""
+        terms = {"pose": pose_l2(body_aa, self._l2_joints)}
+        if self.pose_prior is not None:
+            full = torch.cat([body_aa.new_zeros(body_aa.shape[0], 1, 3), body_aa], dim=1)
+            nll = self.pose_prior(full, energy="nll")
+            terms["learned_pose"] = 2.0 * (nll - self._pose_nll_floor)
+        return terms
 
     # ------------------------------------------------------------------ priors
     def _shape_energy(
@@ -324,7 +378,7 @@ class BodyFitter:
         total = w.keypoints * terms["keypoints"]
         if priors:
             terms["shape"] = self._shape_energy(st.betas, tg["class_index"], tg["class_probs"])
-            terms["pose"] = pose_l2(st.body_aa)
+            terms.update(self._pose_energy(st.body_aa))
             terms["limits"] = self._limit_energy(st.body_aa)
             total = (
                 total
@@ -332,6 +386,8 @@ class BodyFitter:
                 + self._pose_weight * terms["pose"]
                 + w.joint_limits * terms["limits"]
             )
+            if "learned_pose" in terms:
+                total = total + w.learned_pose_prior * terms["learned_pose"]
         if grid is not None:
             vpx, depth = project_perspective(out.vertices, focal, tg["principal"])
             e_mask, mask_terms = self._mask_energy(vpx, depth, grid)
@@ -767,6 +823,9 @@ class BodyFitter:
                 shape_energy=float(terms["shape"][k]),
                 shape_mahalanobis=float(maha[k]),
                 pose_energy=float(terms["pose"][k]),
+                learned_pose_energy=float(terms["learned_pose"][k])
+                if "learned_pose" in terms
+                else float("nan"),
                 limit_energy=float(terms["limits"][k]),
                 loss=float(e[k]),
                 converged=bool(conv[k]),

@@ -78,6 +78,8 @@ class DeMRFitter:
         config: fitter configuration (shared by both bodies).
         shape_priors: per class a class-selective shape prior or None (standard normal).
         joint_limits: per class a joint-limit prior or None.
+        pose_priors: per class a learned pose prior (``priors.PosePrior``) or None (the L2
+            prior on every joint); see :class:`BodyFitter`.
     """
 
     def __init__(
@@ -86,15 +88,18 @@ class DeMRFitter:
         config: FitConfig | None = None,
         shape_priors: dict | None = None,
         joint_limits: dict | None = None,
+        pose_priors: dict | None = None,
     ) -> None:
         self.config = config or FitConfig()
         self.models = models
         shape_priors = shape_priors or {}
         joint_limits = joint_limits or {}
-        self.fitters = {
-            c: BodyFitter(m, self.config, shape_priors.get(c), joint_limits.get(c))
-            for c, m in models.items()
-        }
+        pose_priors = pose_priors or {}
+
+        def fitter(c: str, m: BodyModel, cfg: FitConfig) -> BodyFitter:
+            return BodyFitter(m, cfg, shape_priors.get(c), joint_limits.get(c), pose_priors.get(c))
+
+        self.fitters = {c: fitter(c, m, self.config) for c, m in models.items()}
         # the mimic body: one start from the primary's camera, a short pose+shape fit to the
         # sub-keypoints, no shape restarts
         mimic_cfg = dataclasses.replace(
@@ -114,10 +119,7 @@ class DeMRFitter:
             min_keypoints=3,
             init_with_hypotheses=False,
         )
-        self.mimic_fitters = {
-            c: BodyFitter(m, mimic_cfg, shape_priors.get(c), joint_limits.get(c))
-            for c, m in models.items()
-        }
+        self.mimic_fitters = {c: fitter(c, m, mimic_cfg) for c, m in models.items()}
 
     def fit(
         self, obs: Observations, body_class: str, init: BodyParams | None = None, mimic: bool = True

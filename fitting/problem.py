@@ -151,7 +151,10 @@ class FitQuality:
             whole (a mixture's moment-matched Gaussian; equal to ``shape_energy`` for
             single-Gaussian classes; NaN without a class prior): its mean over the class's draws
             is S, and pseudo-labels test it against a chi-square(S) quantile.
-        pose_energy: pose prior energy.
+        pose_energy: L2 pose prior energy (squared norm of the local axis-angle, rad^2) of the
+            joints no learned pose prior covers.
+        learned_pose_energy: the learned pose prior's energy (squared Mahalanobis distance for
+            one Gaussian; NaN when the fit used none).
         limit_energy: joint-limit penalty.
         loss: final objective value.
         converged: whether every stage met its convergence test before its budget.
@@ -167,6 +170,7 @@ class FitQuality:
     shape_energy: float = float("nan")
     shape_mahalanobis: float = float("nan")
     pose_energy: float = float("nan")
+    learned_pose_energy: float = float("nan")
     limit_energy: float = float("nan")
     loss: float = float("nan")
     converged: bool = False

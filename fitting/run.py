@@ -30,7 +30,7 @@ from bodymodels.export import save_mesh
 from bodymodels.layouts import get_layout
 from fitting.camera import project_perspective
 from fitting.config import FitConfig
-from fitting.defaults import default_priors
+from fitting.defaults import model_priors
 from fitting.metrics import pck
 from fitting.overlay import draw_overlay
 from fitting.pipeline import DeMRFitter, PipelineOutput
@@ -61,6 +61,34 @@ class RunConfig:
         default="quadruped",
         metadata={
             "help": "quadruped model: a file path, 'smal', 'quadruped' or 'builtin_quadruped'"
+        },
+    )
+    human_shape_prior: str | None = field(
+        default=None,
+        metadata={
+            "help": "shape prior file for the human model (scripts/build_priors.py); unset: "
+            "the shipped default (standard normal for humans)"
+        },
+    )
+    human_pose_prior: str | None = field(
+        default=None,
+        metadata={
+            "help": "pose prior file for the human model (scripts/build_priors.py pose-fits, "
+            "or a converted SMPLify mixture); unset: the L2 pose prior"
+        },
+    )
+    quadruped_shape_prior: str | None = field(
+        default=None,
+        metadata={
+            "help": "shape prior file for the quadruped model (scripts/build_priors.py); "
+            "unset: the prior shipped for the model"
+        },
+    )
+    quadruped_pose_prior: str | None = field(
+        default=None,
+        metadata={
+            "help": "pose prior file for the quadruped model (scripts/build_priors.py "
+            "pose-fits, or smal-official --pose for official SMAL); unset: the L2 pose prior"
         },
     )
     layout: str | None = field(
@@ -234,8 +262,12 @@ class FitJob:
                 continue
             model = BodyModel(load_model(spec), torch.float32).to(self.device)
             self.models[cls] = model
+            paths = {
+                "human": (cfg.human_shape_prior, cfg.human_pose_prior),
+                "quadruped": (cfg.quadruped_shape_prior, cfg.quadruped_pose_prior),
+            }[cls]
             self.priors[cls] = tuple(
-                None if p is None else p.to(self.device) for p in default_priors(model)
+                None if p is None else p.to(self.device) for p in model_priors(model, *paths)
             )
             log.info("%s model: %s (%d vertices)", cls, model.name, model.num_vertices)
         self.fitter = DeMRFitter(
@@ -243,6 +275,7 @@ class FitJob:
             cfg.fit,
             {c: p[0] for c, p in self.priors.items()},
             {c: p[1] for c, p in self.priors.items()},
+            {c: p[2] for c, p in self.priors.items()},
         )
 
     # ---------------------------------------------------------------- one batch

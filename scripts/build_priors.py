@@ -7,6 +7,8 @@ Subcommands:
   table PATH     from a table of betas with class labels (.npz or .csv)
   meshes DIR     from meshes in the model's topology, one sub-folder per class
   fits DIR       from a folder of scripts/fit.py results (<id>.json + <id>.npz)
+  pose-fits DIR  a pose prior over some joints (ears, tail, ...) from the poses of such fits;
+                 use it with scripts/fit.py --quadruped-pose-prior / --human-pose-prior
   smal-official  convert the official SMAL family shape prior / pose prior pickles
 
 Every subcommand prints a per-class summary table (samples, shrinkage, condition number,
@@ -17,6 +19,8 @@ Examples:
   python scripts/build_priors.py quadruped
   python scripts/build_priors.py table my_betas.csv --out my_prior.npz --model builtin_quadruped
   python scripts/build_priors.py fits results/ --min-quality 0.6 --out fitted_prior.npz
+  python scripts/build_priors.py pose-fits results/instances --joints LEar,REar \
+      --model builtin_quadruped --out ear_pose_prior.npz
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ from bodymodels.atomic import atomic_write_json  # noqa: E402
 from bodymodels.config import add_config_arguments, config_from_args  # noqa: E402
 from priors.build import (  # noqa: E402
     fit_shape_prior,
+    pose_prior_from_fit_results,
     read_shape_table,
     samples_from_fit_results,
     samples_from_meshes,
@@ -160,6 +165,27 @@ def cmd_fits(args) -> None:
     _finish(args, samples, rec, report, {"skipped": skipped})
 
 
+def cmd_pose_fits(args) -> None:
+    _, _, data = _model(args.model)
+    joints = [j for j in args.joints.split(",") if j.strip()]
+    classes = tuple(c for c in (args.classes or "").split(",") if c.strip())
+    rec, ids, summary = pose_prior_from_fit_results(
+        args.folder, joints, data, config_from_args(ShapeFitConfig, args),
+        config_from_args(FitResultsConfig, args), classes,
+    )  # fmt: skip
+    save_prior(args.out, rec)
+    sd = np.sqrt(np.diag(rec.covs[0, 0]))
+    print(
+        f"fit results: {len(ids)} used, {len(summary.failed)} failed, "
+        f"{len(summary.low_quality)} below quality, {len(summary.unreadable)} unreadable"
+    )
+    for k, j in enumerate(rec.joints.tolist()):
+        m = rec.means[0, 0, 3 * k : 3 * k + 3]
+        print(f"  {rec.joint_names[j]:>12}: mean {np.round(m, 3).tolist()} rad, "
+              f"sd {np.round(sd[3 * k : 3 * k + 3], 3).tolist()}")  # fmt: skip
+    print(f"wrote {args.out}  (model {rec.model_name!r}, {len(rec.joints)} joints)")
+
+
 def cmd_smal_official(args) -> None:
     if args.data:
         rec = smal_shape_record(args.data, args.num_betas, args.eig_floor_official)
@@ -221,6 +247,24 @@ def build_parser() -> argparse.ArgumentParser:
     common(f)
     add_config_arguments(f, FitResultsConfig)
     f.set_defaults(func=cmd_fits)
+
+    pf = sub.add_parser("pose-fits", help="a pose prior over some joints from fit results")
+    pf.add_argument("folder", help="scripts/fit.py instance results (<out>/instances)")
+    pf.add_argument(
+        "--joints",
+        required=True,
+        help="comma-separated joint names or indices of the model (not the root)",
+    )
+    pf.add_argument("--classes", default=None, help="keep only fits of these classes (a,b,...)")
+    pf.add_argument("--out", required=True, help="output prior .npz")
+    pf.add_argument(
+        "--model",
+        default="builtin_quadruped",
+        help="model spec/path the fits are of (default: builtin_quadruped)",
+    )
+    add_config_arguments(pf, ShapeFitConfig)
+    add_config_arguments(pf, FitResultsConfig)
+    pf.set_defaults(func=cmd_pose_fits)
 
     o = sub.add_parser("smal-official", help="convert the official SMAL prior pickles")
     o.add_argument("--data", default=None,

@@ -1,0 +1,277 @@
+"""Pose priors for body parts that keypoints often leave undetermined (ears, tail), learned
+from annotated images.
+
+A fit with a part's keypoints hidden (held out, occluded, or never annotated) leaves that part
+where the fitter's L2 pose prior puts it: the rest pose. How far that is from the truth is
+systematic — drop-eared dogs' fitted ears splay out by ~30° — so it can be learned from images
+where the part *is* annotated:
+
+1. fit them with the part's keypoints held out (``scripts/fit.py --holdout``), exactly as the
+   part will be fitted when it is hidden;
+2. :func:`part_rotations`: for every such fit, find the rotations of the part's joints that
+   bring its held-out keypoints onto their labels, everything else fixed (the fit's shape,
+   pose and camera) — what the hidden-part fit is missing;
+3. :func:`part_pose_prior`: a Gaussian per joint over those rotations
+   (:func:`priors.build.fit_pose_prior`), block-diagonal over the joints, saved with
+   :func:`priors.io.save_prior` and used by the fitter for those joints
+   (``scripts/fit.py --quadruped-pose-prior``; ``BodyFitter(pose_prior=...)``).
+
+Learning on fits made the way the prior will be used (step 1) rather than on fits with every
+keypoint is what makes the prior match: with the tips visible, a fit explains them partly by
+shape, and a pose prior learned from such fits moves hidden ears only half-way
+(``bench/bench_pose_prior.py`` measures both). ``scripts/build_priors.py part-pose`` is the
+command line.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from bodymodels.layouts import get_layout
+from bodymodels.model import BodyModel
+from bodymodels.rotations import axis_angle_to_matrix
+from fitting.camera import project_perspective
+from fitting.readers import read_annotations
+from priors.build import block_diagonal_pose_prior, fit_pose_prior, resolve_joints
+from priors.config import ShapeFitConfig
+from priors.io import PriorRecord
+
+__all__ = ["PartConfig", "PartRotations", "part_rotations", "part_pose_prior", "load_part_fits"]
+
+log = logging.getLogger(__name__)
+
+_PARAMS = ("betas", "pose", "transl", "focal")  # arrays of a fit's <id>.npz used here
+
+
+@dataclass
+class PartConfig:
+    """How the part's joints are fitted to its held-out keypoints (:func:`part_rotations`)."""
+
+    iterations: int = 100
+    """L-BFGS iterations (all instances together; their problems are independent)."""
+
+    anchor: float = 1e-4
+    """Weight of the squared change of the part's rotations from the fit's (rad^2, against
+    the keypoint error in units of the instance's bbox size squared): picks, among rotations
+    that reach the labels equally well, the one closest to the fit's (the twist about the
+    part's own axis is not seen by one keypoint)."""
+
+    min_samples: int = 3
+    """Joints observed in fewer instances than this are refused."""
+
+
+@dataclass
+class PartRotations:
+    """Per instance, the rotations of a part's joints that fit its held-out keypoints.
+
+    Attributes:
+        ids: (N,) instance ids.
+        joints: (M,) joint indices of the model.
+        rotations: (N,M,3) local axis-angle rotations, radians, the model's joint frames.
+        observed: (N,M) whether a labelled keypoint of the part moves with that joint (only
+            those rows are samples of that joint).
+        err_before: (N,) mean pixel error of the part's labelled keypoints in the fit.
+        err_after: (N,) the same with the fitted part rotations.
+    """
+
+    ids: list[str]
+    joints: list[int]
+    rotations: np.ndarray
+    observed: np.ndarray
+    err_before: np.ndarray
+    err_after: np.ndarray
+    model_name: str = ""
+    notes: list[str] = field(default_factory=list)
+
+
+def part_rotations(
+    model: BodyModel,
+    params: dict[str, torch.Tensor],
+    keypoints: torch.Tensor,
+    confidence: torch.Tensor,
+    layout: str,
+    joints: Sequence[int],
+    scale: torch.Tensor,
+    config: PartConfig | None = None,
+    ids: Sequence[str] = (),
+) -> PartRotations:
+    """Rotations of ``joints`` that bring the part's keypoints onto their labels.
+
+    Args:
+        model: the body model of the fits (its dtype is used).
+        params: the fits: ``betas`` (N,S), ``pose`` (N,J,3) local axis-angle radians (root
+            included), ``transl`` (N,3) metres, camera frame (+X right, +Y down, +Z forward),
+            ``focal`` (N,) pixels, ``principal`` (N,2) pixels.
+        keypoints: (N,K,2) labelled pixels of ``layout``, image frame.
+        confidence: (N,K) weights; only the part's keypoints should be non-zero.
+        layout: keypoint layout name.
+        joints: (M,) the part's joint indices (not the root).
+        scale: (N,) pixels: each instance's size (bbox max side); errors are divided by it.
+        config: optimiser settings.
+        ids: (N,) instance ids (for the record).
+
+    Returns:
+        :class:`PartRotations`.
+    """
+    cfg = config or PartConfig()
+    dt = model.v_template.dtype
+    p = {k: v.to(dt) for k, v in params.items()}
+    jidx = torch.as_tensor(list(joints), dtype=torch.long)
+    if (jidx <= 0).any() or (jidx >= model.num_joints).any():
+        raise ValueError(f"part joints {list(joints)} must lie in 1..{model.num_joints - 1}")
+    kp, conf, s = keypoints.to(dt), confidence.to(dt), scale.to(dt)
+    r0 = p["pose"][:, jidx].clone()
+
+    def project(r: torch.Tensor) -> torch.Tensor:
+        pose = p["pose"].clone()
+        pose[:, jidx] = r
+        k3, _ = model.keypoints(layout, p["betas"], axis_angle_to_matrix(pose), p["transl"])
+        return project_perspective(k3, p["focal"], p["principal"])[0]
+
+    def pixel_err(px: torch.Tensor) -> torch.Tensor:
+        d = (px - kp).norm(dim=-1)
+        return ((d * (conf > 0)).sum(-1) / (conf > 0).sum(-1).clamp_min(1)).detach()
+
+    r = r0.clone().requires_grad_(True)
+    px0 = project(r)
+    (grad,) = torch.autograd.grad((px0 * conf[..., None]).sum(), r)
+    observed = grad.norm(dim=-1) > 1e-9
+    before = pixel_err(px0)
+    opt = torch.optim.LBFGS(
+        [r], max_iter=cfg.iterations, line_search_fn="strong_wolfe", tolerance_change=1e-12
+    )
+
+    def closure() -> torch.Tensor:
+        opt.zero_grad()
+        res = ((project(r) - kp) ** 2).sum(-1) * conf / (s[:, None] ** 2)
+        loss = res.sum() + cfg.anchor * ((r - r0) ** 2).sum()
+        loss.backward()
+        return loss
+
+    opt.step(closure)
+    with torch.no_grad():
+        after = pixel_err(project(r))
+    return PartRotations(
+        list(ids), [int(j) for j in jidx], r.detach().double().cpu().numpy(),
+        observed.cpu().numpy(), before.double().cpu().numpy(), after.double().cpu().numpy(),
+        model.name,
+    )  # fmt: skip
+
+
+def load_part_fits(
+    fits: str | Path,
+    annotations: str | Path,
+    model: BodyModel,
+    keypoints: Sequence[str],
+    images_dir: str | Path | None = None,
+) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor, torch.Tensor, str, list[str]]:
+    """The fits of a folder (``scripts/fit.py`` instance results) joined with the labels of
+    the part's ``keypoints`` in ``annotations``: (params, keypoints (N,K,2), confidence (N,K),
+    scale (N,), layout, ids) for :func:`part_rotations`; instances without a labelled part
+    keypoint, failed fits and fits of another model are left out (logged)."""
+    fits = Path(fits)
+    if not fits.is_dir():
+        raise FileNotFoundError(f"fit-results folder {fits} does not exist")
+    insts, failures = read_annotations(annotations, images_dir, errors="collect")
+    for f in failures:
+        log.warning("skipping annotation record: %s", f)
+    layouts = {i.layout for i in insts if i.body_class == model.body_class}
+    if len(layouts) != 1:
+        raise ValueError(f"{annotations}: need one {model.body_class} layout, found {layouts}")
+    layout = layouts.pop()
+    names = list(get_layout(layout).names)
+    unknown = [k for k in keypoints if k not in names]
+    if unknown:
+        raise ValueError(f"keypoints {unknown} are not in layout {layout!r} ({names})")
+    kidx = [names.index(k) for k in keypoints]
+    rows: dict[str, list] = {k: [] for k in ("betas", "pose", "transl", "focal", "principal")}
+    kps, confs, scales, ids = [], [], [], []
+    for inst in insts:
+        js = fits / f"{inst.id}.json"
+        if inst.layout != layout or not js.is_file():
+            continue
+        try:
+            meta = json.loads(js.read_text())
+            if meta.get("status") != "ok":
+                continue
+            if meta.get("model") not in (None, "", model.name):
+                raise ValueError(f"fit of model {meta.get('model')!r}, not {model.name!r}")
+            with np.load(js.with_suffix(".npz"), allow_pickle=False) as z:
+                arrays = {k: np.asarray(z[k], dtype=np.float64) for k in _PARAMS}
+            principal = np.asarray(meta["camera"]["principal"], dtype=np.float64)
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            log.warning("%s: fit unusable (%s); skipped", js, exc)
+            continue
+        conf = np.zeros(len(names))
+        conf[kidx] = inst.confidence[kidx] > 0
+        if not conf.any():
+            continue
+        if inst.bbox is None:
+            log.warning("%s: no bbox; skipped", inst.id)
+            continue
+        for k in _PARAMS:
+            rows[k].append(arrays[k].reshape(-1) if k != "pose" else arrays[k].reshape(-1, 3))
+        rows["principal"].append(principal)
+        kps.append(inst.keypoints)
+        confs.append(conf)
+        scales.append(max(inst.bbox[2], inst.bbox[3]))
+        ids.append(inst.id)
+    if not ids:
+        raise ValueError(f"{fits}: no usable fit of an instance with {list(keypoints)} labelled")
+    params = {k: torch.as_tensor(np.stack(v)) for k, v in rows.items()}
+    params["focal"] = params["focal"].reshape(-1)
+    return (
+        params, torch.as_tensor(np.stack(kps)), torch.as_tensor(np.stack(confs)),
+        torch.as_tensor(np.asarray(scales)), layout, ids,
+    )  # fmt: skip
+
+
+def part_pose_prior(
+    rotations: PartRotations,
+    model: BodyModel,
+    config: ShapeFitConfig | None = None,
+    min_samples: int = PartConfig.min_samples,
+    rows: Sequence[int] | None = None,
+) -> PriorRecord:
+    """Block-diagonal Gaussian pose prior over the part's joints: one Gaussian per joint from
+    the instances that observe it (``rows``: only these instances, e.g. leave-one-out)."""
+    keep = np.zeros(len(rotations.ids), bool)
+    keep[list(range(len(keep))) if rows is None else list(rows)] = True
+    names = list(model.joint_names)
+    per_joint = []
+    for m, j in enumerate(rotations.joints):
+        sel = keep & rotations.observed[:, m]
+        if sel.sum() < min_samples:
+            raise ValueError(
+                f"joint {names[j]!r} is observed in {int(sel.sum())} instances; at least "
+                f"{min_samples} are needed"
+            )
+        poses = np.zeros((int(sel.sum()), len(names), 3))
+        poses[:, j] = rotations.rotations[sel, m]
+        per_joint.append(
+            fit_pose_prior(
+                poses,
+                [j],
+                config,
+                names,
+                model.kind,
+                model.name,
+                provenance=f"part rotations of {int(sel.sum())} fits",
+            )  # fmt: skip
+        )
+    return block_diagonal_pose_prior(per_joint)
+
+
+def resolve_part_joints(model: BodyModel, joints: Sequence[str | int]) -> list[int]:
+    """Joint indices of names/indices ``joints`` of ``model`` (the root refused)."""
+    idx = resolve_joints(joints, model.joint_names)
+    if 0 in idx:
+        raise ValueError("the root (joint 0) is not a part joint")
+    return idx
