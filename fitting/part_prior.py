@@ -57,13 +57,13 @@ class PartConfig:
     iterations: int = 100
     """L-BFGS iterations (all instances together; their problems are independent)."""
 
-    anchor: float = 1e-4
+    anchor: float = 1e-5
     """Weight of the squared change of the part's rotations from the fit's (rad^2, against
     the keypoint error in units of the instance's bbox size squared): picks, among rotations
     that reach the labels equally well, the one closest to the fit's (the twist about the
     part's own axis is not seen by one keypoint)."""
 
-    min_samples: int = 3
+    min_instances: int = 3
     """Joints observed in fewer instances than this are refused."""
 
 
@@ -237,7 +237,7 @@ def part_pose_prior(
     rotations: PartRotations,
     model: BodyModel,
     config: ShapeFitConfig | None = None,
-    min_samples: int = PartConfig.min_samples,
+    min_instances: int = PartConfig.min_instances,
     rows: Sequence[int] | None = None,
 ) -> PriorRecord:
     """Block-diagonal Gaussian pose prior over the part's joints: one Gaussian per joint from
@@ -248,10 +248,10 @@ def part_pose_prior(
     per_joint = []
     for m, j in enumerate(rotations.joints):
         sel = keep & rotations.observed[:, m]
-        if sel.sum() < min_samples:
+        if sel.sum() < min_instances:
             raise ValueError(
                 f"joint {names[j]!r} is observed in {int(sel.sum())} instances; at least "
-                f"{min_samples} are needed"
+                f"{min_instances} are needed"
             )
         poses = np.zeros((int(sel.sum()), len(names), 3))
         poses[:, j] = rotations.rotations[sel, m]

@@ -9,6 +9,10 @@ Subcommands:
   fits DIR       from a folder of scripts/fit.py results (<id>.json + <id>.npz)
   pose-fits DIR  a pose prior over some joints (ears, tail, ...) from the poses of such fits;
                  use it with scripts/fit.py --quadruped-pose-prior / --human-pose-prior
+  part-pose DIR ANNOTATIONS
+                 a pose prior for a part that is often hidden (ears, tail): from fits made
+                 with the part's keypoints held out (DIR) and those keypoints' labels
+                 (fitting.part_prior)
   smal-official  convert the official SMAL family shape prior / pose prior pickles
 
 Every subcommand prints a per-class summary table (samples, shrinkage, condition number,
@@ -21,6 +25,10 @@ Examples:
   python scripts/build_priors.py fits results/ --min-quality 0.6 --out fitted_prior.npz
   python scripts/build_priors.py pose-fits results/instances --joints LEar,REar \
       --model builtin_quadruped --out ear_pose_prior.npz
+  python scripts/fit.py dogs.json --out heldout --holdout left_ear_tip,right_ear_tip
+  python scripts/build_priors.py part-pose heldout/instances dogs.json --joints LEar,REar \
+      --keypoints left_ear_tip,right_ear_tip --out ear_prior.npz
+  python scripts/fit.py new_dogs.json --out fits --quadruped-pose-prior ear_prior.npz
 """
 
 from __future__ import annotations
@@ -38,6 +46,7 @@ import numpy as np  # noqa: E402
 
 from bodymodels.atomic import atomic_write_json  # noqa: E402
 from bodymodels.config import add_config_arguments, config_from_args  # noqa: E402
+from fitting.part_prior import PartConfig  # noqa: E402
 from priors.build import (  # noqa: E402
     fit_shape_prior,
     pose_prior_from_fit_results,
@@ -174,16 +183,53 @@ def cmd_pose_fits(args) -> None:
         config_from_args(FitResultsConfig, args), classes,
     )  # fmt: skip
     save_prior(args.out, rec)
-    sd = np.sqrt(np.diag(rec.covs[0, 0]))
     print(
         f"fit results: {len(ids)} used, {len(summary.failed)} failed, "
         f"{len(summary.low_quality)} below quality, {len(summary.unreadable)} unreadable"
     )
+    _print_pose_record(rec, args.out)
+
+
+def cmd_part_pose(args) -> None:
+    import torch
+
+    from bodymodels.model import BodyModel
+    from fitting.part_prior import (
+        load_part_fits,
+        part_pose_prior,
+        part_rotations,
+        resolve_part_joints,
+    )
+
+    _, _, data = _model(args.model)
+    model = BodyModel(data, torch.float64)
+    joints = resolve_part_joints(model, [j for j in args.joints.split(",") if j.strip()])
+    kps = [k for k in args.keypoints.split(",") if k.strip()]
+    part_cfg = config_from_args(PartConfig, args)
+    params, kp, conf, scale, layout, ids = load_part_fits(
+        args.fits, args.annotations, model, kps, args.images
+    )
+    rot = part_rotations(model, params, kp, conf, layout, joints, scale, part_cfg, ids)
+    rec = part_pose_prior(
+        rot, model, config_from_args(ShapeFitConfig, args), part_cfg.min_instances
+    )
+    save_prior(args.out, rec)
+    print(
+        f"{len(ids)} fits with {kps} labelled: part keypoint error {np.mean(rot.err_before):.1f} "
+        f"px in the fits, {np.mean(rot.err_after):.1f} px with the part rotations"
+    )
+    _print_pose_record(rec, args.out)
+
+
+def _print_pose_record(rec, out) -> None:
+    sd = np.sqrt(np.diag(rec.covs[0, 0]))
     for k, j in enumerate(rec.joints.tolist()):
         m = rec.means[0, 0, 3 * k : 3 * k + 3]
-        print(f"  {rec.joint_names[j]:>12}: mean {np.round(m, 3).tolist()} rad, "
-              f"sd {np.round(sd[3 * k : 3 * k + 3], 3).tolist()}")  # fmt: skip
-    print(f"wrote {args.out}  (model {rec.model_name!r}, {len(rec.joints)} joints)")
+        print(
+            f"  {rec.joint_names[j]:>12}: mean {np.round(m, 3).tolist()} rad, "
+            f"sd {np.round(sd[3 * k : 3 * k + 3], 3).tolist()}"
+        )
+    print(f"wrote {out}  (model {rec.model_name!r}, {len(rec.joints)} joints)")
 
 
 def cmd_smal_official(args) -> None:
@@ -265,6 +311,22 @@ def build_parser() -> argparse.ArgumentParser:
     add_config_arguments(pf, ShapeFitConfig)
     add_config_arguments(pf, FitResultsConfig)
     pf.set_defaults(func=cmd_pose_fits)
+
+    pp = sub.add_parser("part-pose", help="a part's pose prior from held-out fits + labels")
+    pp.add_argument("fits", help="instance results of fits with the part's keypoints held out")
+    pp.add_argument("annotations", help="the annotations those fits were made from")
+    pp.add_argument("--images", default=None, help="image folder of the annotations")
+    pp.add_argument("--joints", required=True, help="the part's joints (names or indices)")
+    pp.add_argument("--keypoints", required=True, help="the part's keypoints (layout names)")
+    pp.add_argument("--out", required=True, help="output prior .npz")
+    pp.add_argument(
+        "--model",
+        default="builtin_quadruped",
+        help="model spec/path the fits are of (default: builtin_quadruped)",
+    )
+    add_config_arguments(pp, ShapeFitConfig)
+    add_config_arguments(pp, PartConfig)
+    pp.set_defaults(func=cmd_part_pose)
 
     o = sub.add_parser("smal-official", help="convert the official SMAL prior pickles")
     o.add_argument("--data", default=None,

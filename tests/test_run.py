@@ -289,3 +289,47 @@ def test_sequence_needs_one_instance_per_image(tmp_path):
     cfg = fast_cfg(mimic=False, overlays=False, mesh_formats=(), sequence=True)
     with pytest.raises(ValueError, match="one human instance per image"):
         run_fit(ann, tmp_path / "o", cfg=cfg, progress=False)
+
+
+def test_prior_files_reach_the_fitter_and_bad_ones_stop_the_run(tmp_path):
+    """--quadruped-pose-prior / --quadruped-shape-prior: the file's prior is used (the quality
+    record carries its energy); a prior of another model or a missing file is an error."""
+    from pathlib import Path
+
+    from priors.build import fit_pose_prior
+    from priors.io import load_prior_record, save_prior
+
+    quad = load_model("builtin_quadruped")
+    poses = np.random.default_rng(0).normal(size=(30, len(quad.joint_names), 3)) * 0.1
+    ears = [quad.joint_names.index("LEar"), quad.joint_names.index("REar")]
+    prior = tmp_path / "ears.npz"
+    save_prior(prior, fit_pose_prior(poses, ears, None, list(quad.joint_names), quad.kind,
+                                     quad.name))  # fmt: skip
+    data = json.loads((Path(__file__).resolve().parents[1] / "examples" / "annotations.json")
+                      .read_text())  # fmt: skip
+    dogs = [d for d in data if "dog" in json.dumps(d)]
+    ann = tmp_path / "dog.json"
+    ann.write_text(json.dumps(dogs))
+    for d in dogs:  # images next to the new annotation file
+        src = Path(__file__).resolve().parents[1] / "examples" / d["image"]
+        (tmp_path / d["image"]).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / d["image"]).write_bytes(src.read_bytes())
+    cfg = fast_cfg(mimic=False, overlays=False, quadruped_pose_prior=str(prior))
+    s = run_fit(ann, tmp_path / "out", cfg=cfg, progress=False)
+    (rec,) = [r for r in s.records if r["class"] == "dog"]
+    assert rec["status"] == "ok", rec["reason"]
+    full = json.loads((tmp_path / "out" / "instances" / f"{rec['id']}.json").read_text())
+    assert np.isfinite(full["quality"]["learned_pose_energy"])
+    other = load_prior_record(prior)
+    other.model_name = "someone_elses_model"
+    save_prior(tmp_path / "other.npz", other)
+    for bad, err in (
+        (tmp_path / "other.npz", ValueError),
+        (tmp_path / "no.npz", FileNotFoundError),
+    ):
+        bad_cfg = dataclasses.replace(cfg, quadruped_pose_prior=str(bad))
+        with pytest.raises(err):
+            run_fit(ann, tmp_path / "bad", cfg=bad_cfg, progress=False)
+    with pytest.raises(ValueError, match="not a shape prior"):  # a pose file as shape prior
+        run_fit(ann, tmp_path / "bad2", cfg=dataclasses.replace(cfg, quadruped_pose_prior=None,
+                quadruped_shape_prior=str(prior)), progress=False)  # fmt: skip
