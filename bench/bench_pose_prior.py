@@ -121,6 +121,7 @@ def main() -> None:
         help="the held-out keypoints those joints are fitted to (part rotations)",
     )
     args = ap.parse_args()
+    torch.set_num_threads(1)  # as RunConfig.threads (the header reports it)
     ann_path, images = Path(args.annotations), Path(args.images)
     if not ann_path.is_file():
         raise SystemExit(f"{ann_path} not found (the StanfordExtra sample lives in ../shared)")

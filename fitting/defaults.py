@@ -48,14 +48,15 @@ def model_priors(
         shape_path: a shape prior file (``scripts/build_priors.py``) replacing the shipped
             default of :func:`default_priors`; refused when built for another model or with
             fewer betas than the model (more are truncated: the marginal of the leading ones).
-        pose_path: a pose prior file (``scripts/build_priors.py pose-fits`` or
-            ``smal-official --pose``) for the joints it covers; None: the fitter's L2 prior.
+        pose_path: a pose prior file (``scripts/build_priors.py part-pose``/``pose-fits``, or
+            ``smal-official --pose``, rotated from SMAL's native joint frames into the model's)
+            for the joints it covers; None: the fitter's L2 prior.
 
     Raises:
         FileNotFoundError: a given file does not exist.
         ValueError: a file is unreadable or does not fit the model (the message says why).
     """
-    from priors.io import load_pose_prior, load_shape_prior
+    from priors.io import load_pose_prior_for_model, load_shape_prior
 
     shape, limits = default_priors(model)
     dtype = model.v_template.dtype
@@ -70,7 +71,7 @@ def model_priors(
             shape = shape.truncated(model.num_betas)
     pose = None
     if pose_path is not None:
-        pose = load_pose_prior(_existing(pose_path, "pose"), model.name, dtype)
+        pose = load_pose_prior_for_model(_existing(pose_path, "pose"), model, dtype)
     return shape, limits, pose
 
 

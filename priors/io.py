@@ -51,6 +51,7 @@ __all__ = [
     "load_prior_record",
     "load_shape_prior",
     "load_pose_prior",
+    "load_pose_prior_for_model",
     "shape_record_from_prior",
     "smal_shape_record",
     "load_smal_shape_prior",
@@ -69,6 +70,10 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 FORMAT_VERSION = 1
+#: ``PriorRecord.extras`` key naming the joint frames a pose prior's values are in, when they
+#: are not its model's (only ``SMAL_NATIVE``: the official SMAL release's native frames).
+JOINT_FRAMES_KEY = "joint_frames"
+SMAL_NATIVE = "smal_native"
 SMAL_FAMILY_NAMES = ("cat", "dog", "horse", "cow", "hippo")  # my_smpl_data_00781_4_all order
 # name bodymodels.loaders gives the 35-joint SMALST model my_smpl_00781_4_all.pkl
 SMAL_OFFICIAL_MODEL_NAME = "smalst_35"
@@ -280,6 +285,29 @@ def load_pose_prior(
     return rec.to_pose_prior(dtype)
 
 
+def load_pose_prior_for_model(
+    path: str | Path, model, dtype: torch.dtype = torch.float32
+) -> PosePrior:
+    """Load a pose prior file for ``model`` (a ``BodyModel``/``BodyModelData``), in its joint
+    frames: a prior built for another model or kinematic tree is refused, and one stored in
+    SMAL's native joint frames (``scripts/build_priors.py smal-official --pose``) is rotated
+    into the model's (see :func:`load_smal_pose_prior_for_model`)."""
+    rec = load_prior_record(path)
+    _check_identity(rec, getattr(model, "name", None), path)
+    kind = getattr(model, "kind", "")
+    if rec.model_kind and kind and rec.model_kind != kind:
+        raise PriorModelMismatchError(
+            f"{path}: pose prior for the {rec.model_kind!r} kinematic tree; model "
+            f"{getattr(model, 'name', '')!r} is {kind!r}"
+        )
+    prior = rec.to_pose_prior(dtype)
+    if str(rec.extras.get(JOINT_FRAMES_KEY, "")) == SMAL_NATIVE:
+        rot = model_frame_rotation(model).T @ SMAL_NATIVE_TO_BODY
+        if not np.allclose(rot, np.eye(3)):
+            prior = prior.rotated(rot)
+    return prior
+
+
 def shape_record_from_prior(prior: ClassShapePrior, **kwargs) -> PriorRecord:
     """A :class:`PriorRecord` of an in-memory :class:`ClassShapePrior` (for saving)."""
     d = prior.num_betas
@@ -403,6 +431,7 @@ def smal_pose_record(
         m, c = r @ m, r @ c @ r.T
         frame_note = f"rotated by {np.round(native_to_model, 6).tolist()} from SMAL native frames"
     names = list(SMAL_JOINT_NAMES[:nj]) if nj in (33, 35) else [f"joint{i}" for i in range(nj)]
+    frames = {} if native_to_model is not None else {JOINT_FRAMES_KEY: np.array(SMAL_NATIVE)}
     return PriorRecord(
         "pose", m[None, None], c[None, None], np.ones((1, 1)), ["all"],
         [f"{names[j]}_{a}" for j in joints for a in "xyz"], model_name=model_name,
@@ -412,7 +441,7 @@ def smal_pose_record(
             f"official SMAL pose prior {path.name}; joints {joints[0]}..{joints[-1]} "
             f"({'root included' if include_root else 'root marginalised out'}); {frame_note}"
         ),
-        licence=SMAL_DATA_LICENCE,
+        licence=SMAL_DATA_LICENCE, extras=frames,
     )  # fmt: skip
 
 

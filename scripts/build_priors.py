@@ -14,6 +14,8 @@ Subcommands:
                  with the part's keypoints held out (DIR) and those keypoints' labels
                  (fitting.part_prior)
   smal-official  convert the official SMAL family shape prior / pose prior pickles
+  smplify-gmm PKL
+                 convert SMPLify's mixture pose prior (gmm_08.pkl) for --human-pose-prior
 
 Every subcommand prints a per-class summary table (samples, shrinkage, condition number,
 held-out log-likelihood against the pooled prior) and can write a plot of the classes'
@@ -65,6 +67,7 @@ from priors.io import (  # noqa: E402
     save_prior,
     smal_pose_record,
     smal_shape_record,
+    smplify_gmm_record,
 )
 from priors.report import plot_class_ellipses  # noqa: E402
 from priors.shape import model_fingerprint  # noqa: E402
@@ -232,6 +235,12 @@ def _print_pose_record(rec, out) -> None:
     print(f"wrote {out}  (model {rec.model_name!r}, {len(rec.joints)} joints)")
 
 
+def cmd_smplify_gmm(args) -> None:
+    rec = smplify_gmm_record(args.path)
+    save_prior(args.out, rec)
+    print(f"wrote {args.out}: {rec.provenance}, joints {rec.joints[0]}..{rec.joints[-1]}")
+
+
 def cmd_smal_official(args) -> None:
     if args.data:
         rec = smal_shape_record(args.data, args.num_betas, args.eig_floor_official)
@@ -350,6 +359,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     o.add_argument("--plot", default=None, help="write a PNG of the family ellipses")
     o.set_defaults(func=cmd_smal_official)
+
+    g = sub.add_parser("smplify-gmm", help="convert SMPLify's mixture pose prior pickle")
+    g.add_argument("path", help="gmm_08.pkl of the SMPLify release")
+    g.add_argument("--out", default="smplify_pose_prior.npz", help="output prior .npz")
+    g.set_defaults(func=cmd_smplify_gmm)
     return p
 
 

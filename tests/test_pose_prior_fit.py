@@ -342,3 +342,49 @@ def _build_priors_main():
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod.main
+
+
+def test_the_official_smal_pose_prior_file_is_rotated_into_the_model_frames(quad, tmp_path):
+    from priors.io import load_smal_pose_prior_for_model, smal_pose_record
+    from tests.conftest import shared_path
+
+    pkl = shared_path("smal_reference", "walking_toy_symmetric_pose_prior_with_cov_35parts.pkl")
+    path = tmp_path / "smal_pose.npz"
+    save_prior(path, smal_pose_record(pkl))  # what build_priors.py smal-official --pose writes
+    _, _, from_file = model_priors(quad, pose_path=path)
+    direct = load_smal_pose_prior_for_model(pkl, quad)
+    np.testing.assert_allclose(from_file.means.numpy(), direct.means.numpy(), atol=1e-6)
+    np.testing.assert_allclose(from_file.whiten.numpy(), direct.whiten.numpy(), atol=1e-4)
+    raw = load_pose_prior(path)  # native frames: differs for the built-in (body-frame) model
+    assert not np.allclose(raw.means.numpy(), direct.means.numpy(), atol=1e-3)
+    fitter = BodyFitter(quad, FitConfig(), pose_prior=from_file)
+    assert fitter._l2_joints.sum() == 0  # it covers every joint but the root
+    human = BodyModel(load_model("builtin_human"))
+    with pytest.raises(ValueError, match="kinematic tree"):
+        model_priors(human, pose_path=path)
+
+
+def test_a_smplify_mixture_file_drives_a_human_fit(tmp_path):
+    """build_priors.py smplify-gmm -> --human-pose-prior: a mixture over SMPL's 23 body joints
+    (random here, in gmm_08.pkl's layout) is loaded for the built-in human and fitted with."""
+    import pickle
+
+    from tests.conftest import fast_fit_config
+
+    rng = np.random.default_rng(2)
+    means = rng.normal(size=(2, 69)) * 0.1
+    covs = np.stack([np.eye(69) * 0.05, np.eye(69) * 0.2])
+    with open(tmp_path / "gmm_02.pkl", "wb") as fh:
+        pickle.dump({"means": means, "covars": covs, "weights": np.array([0.6, 0.4])}, fh)
+    out = tmp_path / "smplify.npz"
+    assert (
+        _build_priors_main()(["smplify-gmm", str(tmp_path / "gmm_02.pkl"), "--out", str(out)]) == 0
+    )
+    human = BodyModel(load_model("builtin_human"))
+    shape, limits, pose = model_priors(human, pose_path=out)
+    assert pose.joints == list(range(1, 24)) and pose.num_components == 2
+    syn = make_synthetic(human, "coco17", 2, seed=1, masks=False)
+    cfg = fast_fit_config(10, 20, yaw_hypotheses=4, select_iterations=5, silhouette_iterations=0)
+    fit = BodyFitter(human, cfg, shape, limits, pose_prior=pose).fit(syn.obs)
+    assert all(q.status == "ok" and q.learned_pose_energy >= -1e-4 for q in fit.quality)
+    assert all(q.pose_energy == 0 for q in fit.quality)  # every body joint is the mixture's
