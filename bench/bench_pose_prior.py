@@ -12,9 +12,10 @@ PCK@0.15 with sqrt(mask area)) run three ways on the same dogs:
    Gaussian over ``--joints`` is fitted (``priors.build.fit_pose_prior``) to the *other* dogs'
    fitted rotations, and the dog is fitted with its keypoints held out and that prior
    (``RunConfig.quadruped_pose_prior``);
-3. **part rotations of held-out fits** (:mod:`fitting.part_prior`): the default fits' part
-   joints are fitted to the held-out ``--keypoints`` (everything else fixed); for each dog a
-   per-joint Gaussian over the *other* dogs' part rotations is its prior.
+3. **part prior learned from held-out fits** (:func:`fitting.part_prior.learn_part_prior`, run
+   on the *other* dogs only): their held-out fits' part joints are fitted to the held-out
+   ``--keypoints`` (everything else fixed) and a per-joint Gaussian is taken over those
+   rotations (round 1); round 2 refits them with that prior and relearns it.
 
 No dog's own held-out keypoints reach its prior. Writes per-keypoint hits, the per-image mean
 held-out PCK (``scripts/fit.py``'s figure) and the priors' means to
@@ -26,6 +27,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -36,11 +38,11 @@ from timing import append_results, run_header  # bench/timing.py
 
 from bodymodels import BodyModel, load_model
 from bodymodels.layouts import get_layout
-from fitting.part_prior import load_part_fits, part_pose_prior, part_rotations, resolve_part_joints
+from fitting.part_prior import PartConfig, learn_part_prior, resolve_part_joints
 from fitting.readers import read_annotations
 from fitting.run import RunConfig, run_fit
 from priors.build import fit_pose_prior, poses_from_fit_results
-from priors.io import save_prior
+from priors.io import load_prior_record, save_prior
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT.parent / "shared" / "data" / "stanford_extra_sample"
@@ -102,6 +104,15 @@ def leave_one_out(insts, records_in, images, tmp: Path, name: str, cfg: RunConfi
     return out
 
 
+def reuse_fits(src: Path, dst: Path, leave_out: str) -> None:
+    """Copy the default held-out fits but ``leave_out``'s into a learning round's folder:
+    they are the fits round 1 would make (same settings), so run_fit skips them."""
+    dst.mkdir(parents=True, exist_ok=True)
+    for f in src.iterdir():
+        if f.stem != leave_out and f.suffix in (".json", ".npz"):
+            shutil.copy2(f, dst / f.name)
+
+
 def means_text(rec, names) -> str:
     m = rec.means[0, 0]
     return "; ".join(
@@ -120,6 +131,7 @@ def main() -> None:
         default="left_ear_tip,right_ear_tip",
         help="the held-out keypoints those joints are fitted to (part rotations)",
     )
+    ap.add_argument("--rounds", type=int, default=2, help="learning rounds of the part prior")
     args = ap.parse_args()
     torch.set_num_threads(1)  # as RunConfig.threads (the header reports it)
     ann_path, images = Path(args.annotations), Path(args.images)
@@ -133,7 +145,12 @@ def main() -> None:
     joints = resolve_part_joints(model, args.joints.split(","))
     base = RunConfig(quadruped_model="builtin_quadruped", overlays=False, mesh_formats=())
     held = dataclasses.replace(base, holdout=HELD_OUT)
-    lines = [run_header(f"joints={args.joints} keypoints={args.keypoints} dogs={len(insts)}")]
+    lines = [
+        run_header(
+            f"joints={args.joints} keypoints={args.keypoints} rounds={args.rounds} "
+            f"dogs={len(insts)}"
+        )
+    ]
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -147,28 +164,40 @@ def main() -> None:
             return fit_pose_prior(poses[rows], joints, None, names, model.kind, model.name)
 
         full = leave_one_out(insts, records_in, images, tmp, "full_loo", held, from_full)
-        # (b) part rotations of the held-out fits
+        # (b) part priors learned with fitting.part_prior.learn_part_prior, without the dog
         kps = args.keypoints.split(",")
-        params, kp, conf, scale, lay, pids = load_part_fits(
-            tmp / "default" / "instances", ann_path, model, kps, images
-        )
-        rot = part_rotations(model, params, kp, conf, lay, joints, scale, ids=pids)
-
-        def from_parts(inst):
-            return part_pose_prior(rot, model, rows=[i for i, s in enumerate(pids) if s != inst.id])
-
-        parts = leave_one_out(insts, records_in, images, tmp, "part_loo", held, from_parts)
+        learned = {}  # dog id -> (round-1 prior, round-2 prior)
+        for k, inst in enumerate(insts):
+            others = [r for r, x in zip(records_in, insts, strict=True) if x.id != inst.id]
+            train = tmp / f"train_{k}.json"
+            train.write_text(json.dumps(others))
+            work = tmp / f"learn_{k}"
+            reuse_fits(tmp / "default" / "instances", work / "round1" / "instances", inst.id)
+            rec2, _ = learn_part_prior(
+                train, work, joints, kps, held, images, PartConfig(rounds=args.rounds)
+            )
+            learned[inst.id] = (load_prior_record(work / "round1" / "part_prior.npz"), rec2)
+        parts = {
+            r: leave_one_out(
+                insts,
+                records_in,
+                images,
+                tmp,
+                f"part{r}",
+                held,
+                lambda inst, r=r: learned[inst.id][r - 1],
+            )  # fmt: skip
+            for r in sorted({1, args.rounds})
+        }
         all_full = fit_pose_prior(poses, joints, None, names)
-        all_parts = part_pose_prior(rot, model)
     lines.append(summarise("default (L2 pose prior)", default, insts, layout))
     lines.append(summarise("poses of full-keypoint fits, leave-one-out", full, insts, layout))
     lines.append(f"  prior means over all dogs (rad): {means_text(all_full, names)}")
-    lines.append(summarise("part rotations of held-out fits, leave-one-out", parts, insts, layout))
-    lines.append(
-        f"  part keypoint error {np.mean(rot.err_before):.1f} px in the held-out fits, "
-        f"{np.mean(rot.err_after):.1f} px with the part rotations; prior means over all dogs "
-        f"(rad): {means_text(all_parts, names)}"
-    )
+    for r, recs in parts.items():
+        label = f"part prior learned from held-out fits, {r} round(s), leave-one-out"
+        lines.append(summarise(label, recs, insts, layout))
+        lines.append(f"  prior means without the first dog (rad): "
+                     f"{means_text(learned[insts[0].id][r - 1], names)}")  # fmt: skip
     lines.append(f"  total {time.perf_counter() - t0:.1f} s")
     append_results("pose_prior.txt", lines)
 

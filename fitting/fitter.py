@@ -12,8 +12,9 @@ Stages, for ``B`` independent instances fitted together:
 2. **Select** — a short pose+shape fit of every hypothesis; each instance keeps its
    ``keep_hypotheses`` lowest objectives (optionally adding shape restarts along its class
    prior's principal axes, ``ClassSettings.shape_hypothesis_axes``).
-3. **Pose + shape** — robust keypoints, class-selective shape prior, pose and joint-limit
-   priors, on every kept problem; the lowest final objective wins.
+3. **Pose + shape** — robust keypoints, class-selective shape prior, pose prior (L2 on the
+   local rotations, or a Gaussian/mixture from :mod:`priors` on the joints it covers) and
+   joint-limit priors, on every kept problem; the lowest final objective wins.
 4. **Silhouette** — for instances with a mask: discrete tail/ear alternatives scored first
    (:mod:`fitting.parts`), then the same objective plus the negative soft IoU and the
    mask-outline distance (:func:`fitting.silhouette.outline_term`).
@@ -28,6 +29,7 @@ or failed instances are frozen (a sequence's frames together).
 
 from __future__ import annotations
 
+import copy
 import logging
 import math
 from dataclasses import dataclass
@@ -262,7 +264,9 @@ class BodyFitter:
                 f"{where} covers joints {prior.joints}: it must leave out the root (0), which "
                 f"the fitter keeps free, and stay below {nj}"
             )
-        self.pose_prior = prior.to(dtype=self.dtype)
+        if prior.means.dtype != self.dtype:  # a converted copy; the caller's stays as it was
+            prior = copy.deepcopy(prior).to(dtype=self.dtype)
+        self.pose_prior = prior
         self._pose_nll_floor = float(self.pose_prior.nll_const[0].min())
         keep = torch.ones(nj - 1, dtype=self.dtype, device=self.model.v_template.device)
         keep[torch.as_tensor(prior.joints) - 1] = 0.0

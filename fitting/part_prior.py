@@ -2,9 +2,9 @@
 from annotated images.
 
 A fit with a part's keypoints hidden (held out, occluded, or never annotated) leaves that part
-where the fitter's L2 pose prior puts it: the rest pose. How far that is from the truth is
+where the fitter's pose prior and the silhouette put it. How far that is from the truth is
 systematic — drop-eared dogs' fitted ears splay out by ~30° — so it can be learned from images
-where the part *is* annotated:
+where the part *is* annotated (:func:`learn_part_prior`):
 
 1. fit them with the part's keypoints held out (``scripts/fit.py --holdout``), exactly as the
    part will be fitted when it is hidden;
@@ -14,13 +14,16 @@ where the part *is* annotated:
 3. :func:`part_pose_prior`: a Gaussian per joint over those rotations
    (:func:`priors.build.fit_pose_prior`), block-diagonal over the joints, saved with
    :func:`priors.io.save_prior` and used by the fitter for those joints
-   (``scripts/fit.py --quadruped-pose-prior``; ``BodyFitter(pose_prior=...)``).
+   (``scripts/fit.py --quadruped-pose-prior``; ``BodyFitter(pose_prior=...)``);
+4. optionally again (``rounds``): refit the images with the prior and relearn it from those
+   fits. The other terms (the silhouette above all) pull a part away from its prior's mean;
+   learning on fits made with the prior is learning what the prior must be for the fits to
+   land on the labels — the fixed point of step 1's principle.
 
-Learning on fits made the way the prior will be used (step 1) rather than on fits with every
-keypoint is what makes the prior match: with the tips visible, a fit explains them partly by
-shape, and a pose prior learned from such fits moves hidden ears only half-way
-(``bench/bench_pose_prior.py`` measures both). ``scripts/build_priors.py part-pose`` is the
-command line.
+Learning on fits made the way the prior will be used rather than on fits with every keypoint
+is what makes the prior match: with the tips visible, a fit explains them partly by shape, and
+a prior learned from such fits moves hidden ears less (``bench/bench_pose_prior.py`` measures
+all three). ``scripts/build_priors.py part-pose`` is the command line.
 """
 
 from __future__ import annotations
@@ -41,9 +44,17 @@ from fitting.camera import project_perspective
 from fitting.readers import read_annotations
 from priors.build import block_diagonal_pose_prior, fit_pose_prior, resolve_joints
 from priors.config import ShapeFitConfig
-from priors.io import PriorRecord
+from priors.io import PriorRecord, save_prior
 
-__all__ = ["PartConfig", "PartRotations", "part_rotations", "part_pose_prior", "load_part_fits"]
+__all__ = [
+    "PartConfig",
+    "PartRotations",
+    "learn_part_prior",
+    "load_part_fits",
+    "part_pose_prior",
+    "part_rotations",
+    "resolve_part_joints",
+]
 
 log = logging.getLogger(__name__)
 
@@ -65,6 +76,12 @@ class PartConfig:
 
     min_instances: int = 3
     """Joints observed in fewer instances than this are refused."""
+
+    rounds: int = 2
+    """Learning rounds (:func:`learn_part_prior`): 1 learns from fits without the prior; each
+    further round refits the images with the last round's prior and relearns it from those
+    fits (on 12 StanfordExtra dogs, leave-one-out, held-out PCK@0.15 0.79 with 1 round, 0.82
+    with 2; bench/bench_pose_prior.py)."""
 
 
 @dataclass
@@ -275,3 +292,76 @@ def resolve_part_joints(model: BodyModel, joints: Sequence[str | int]) -> list[i
     if 0 in idx:
         raise ValueError("the root (joint 0) is not a part joint")
     return idx
+
+
+def learn_part_prior(
+    annotations: str | Path,
+    work_dir: str | Path,
+    joints: Sequence[str | int],
+    keypoints: Sequence[str],
+    run_config=None,
+    images_dir: str | Path | None = None,
+    config: PartConfig | None = None,
+    prior_config: ShapeFitConfig | None = None,
+    progress: bool = False,
+) -> tuple[PriorRecord, list[PartRotations]]:
+    """Learn a part's pose prior from annotated images (steps 1-4 of the module docstring).
+
+    Args:
+        annotations: images with the part annotated (any format ``scripts/fit.py`` reads).
+        work_dir: where each round's fits (``round<k>/``, resumable: finished instances are
+            kept) and prior (``round<k>/part_prior.npz``) are written.
+        joints: the part's joints (names or indices of the model of the keypoints' class).
+        keypoints: the part's keypoints (names in the annotations' layout); they are held out
+            of the fits, with ``run_config.holdout``'s.
+        run_config: ``fitting.run.RunConfig`` of the fits (models, fitter settings); its pose
+            prior for the part's class must be unset (the rounds set it).
+        images_dir: image folder of the annotations.
+        config: part fitting and rounds.
+        prior_config: the Gaussian estimator (shrinkage, eigenvalue floor in rad^2).
+        progress: progress bars for the fits.
+
+    Returns:
+        (the last round's prior, every round's part rotations).
+    """
+    import dataclasses
+
+    from bodymodels import load_model
+    from fitting.run import RunConfig, run_fit
+
+    cfg, run = config or PartConfig(), run_config or RunConfig()
+    if cfg.rounds < 1:
+        raise ValueError(f"rounds must be >= 1, got {cfg.rounds}")
+    work = Path(work_dir)
+    layouts = {i.layout for i in read_annotations(annotations, images_dir, errors="collect")[0]}
+    holding = [get_layout(lay) for lay in layouts]
+    classes = {lay.body_class for lay in holding if set(keypoints) <= set(lay.names)}
+    if len(classes) != 1:
+        raise ValueError(f"{annotations}: keypoints {list(keypoints)} are in no single class's "
+                         f"layout (layouts {sorted(layouts)})")  # fmt: skip
+    body_class = classes.pop()
+    pose_field = f"{body_class}_pose_prior"
+    if getattr(run, pose_field) is not None:
+        raise ValueError(f"run_config.{pose_field} is set; the rounds set it themselves")
+    spec = run.quadruped_model if body_class == "quadruped" else run.human_model
+    model = BodyModel(load_model(spec), torch.float64)
+    jidx = resolve_part_joints(model, joints)
+    holdout = tuple(dict.fromkeys((*run.holdout, *keypoints)))
+    rounds, prior_path, rec = [], None, None
+    for k in range(1, cfg.rounds + 1):
+        out = work / f"round{k}"
+        fit_cfg = dataclasses.replace(run, holdout=holdout, **{pose_field: prior_path})
+        run_fit(annotations, out, images_dir, fit_cfg, progress=progress)
+        params, kp, conf, scale, layout, ids = load_part_fits(
+            out / "instances", annotations, model, keypoints, images_dir
+        )
+        rot = part_rotations(model, params, kp, conf, layout, jidx, scale, cfg, ids)
+        rec = part_pose_prior(rot, model, prior_config, cfg.min_instances)
+        prior_path = str(out / "part_prior.npz")
+        save_prior(prior_path, rec)
+        rounds.append(rot)
+        log.info(
+            "round %d: %d fits, part keypoint error %.1f px -> %.1f px with the part rotations",
+            k, len(ids), float(np.mean(rot.err_before)), float(np.mean(rot.err_after)),
+        )  # fmt: skip
+    return rec, rounds

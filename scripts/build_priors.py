@@ -9,10 +9,10 @@ Subcommands:
   fits DIR       from a folder of scripts/fit.py results (<id>.json + <id>.npz)
   pose-fits DIR  a pose prior over some joints (ears, tail, ...) from the poses of such fits;
                  use it with scripts/fit.py --quadruped-pose-prior / --human-pose-prior
-  part-pose DIR ANNOTATIONS
-                 a pose prior for a part that is often hidden (ears, tail): from fits made
-                 with the part's keypoints held out (DIR) and those keypoints' labels
-                 (fitting.part_prior)
+  part-pose ANNOTATIONS
+                 a pose prior for a part that is often hidden (ears, tail), learned from
+                 images where it is annotated: fits with the part's keypoints held out, the
+                 part's joints fitted to them, a Gaussian over those (fitting.part_prior)
   smal-official  convert the official SMAL family shape prior / pose prior pickles
   smplify-gmm PKL
                  convert SMPLify's mixture pose prior (gmm_08.pkl) for --human-pose-prior
@@ -27,8 +27,7 @@ Examples:
   python scripts/build_priors.py fits results/ --min-quality 0.6 --out fitted_prior.npz
   python scripts/build_priors.py pose-fits results/instances --joints LEar,REar \
       --model builtin_quadruped --out ear_pose_prior.npz
-  python scripts/fit.py dogs.json --out heldout --holdout left_ear_tip,right_ear_tip
-  python scripts/build_priors.py part-pose heldout/instances dogs.json --joints LEar,REar \
+  python scripts/build_priors.py part-pose dogs.json --work ears_work --joints LEar,REar \
       --keypoints left_ear_tip,right_ear_tip --out ear_prior.npz
   python scripts/fit.py new_dogs.json --out fits --quadruped-pose-prior ear_prior.npz
 """
@@ -194,33 +193,23 @@ def cmd_pose_fits(args) -> None:
 
 
 def cmd_part_pose(args) -> None:
-    import torch
+    from bodymodels.config import load_config
+    from fitting.part_prior import learn_part_prior
+    from fitting.run import RunConfig
 
-    from bodymodels.model import BodyModel
-    from fitting.part_prior import (
-        load_part_fits,
-        part_pose_prior,
-        part_rotations,
-        resolve_part_joints,
-    )
-
-    _, _, data = _model(args.model)
-    model = BodyModel(data, torch.float64)
-    joints = resolve_part_joints(model, [j for j in args.joints.split(",") if j.strip()])
-    kps = [k for k in args.keypoints.split(",") if k.strip()]
-    part_cfg = config_from_args(PartConfig, args)
-    params, kp, conf, scale, layout, ids = load_part_fits(
-        args.fits, args.annotations, model, kps, args.images
-    )
-    rot = part_rotations(model, params, kp, conf, layout, joints, scale, part_cfg, ids)
-    rec = part_pose_prior(
-        rot, model, config_from_args(ShapeFitConfig, args), part_cfg.min_instances
-    )
+    run = load_config(args.run_config, RunConfig) if args.run_config else RunConfig()
+    rec, rounds = learn_part_prior(
+        args.annotations, args.work, [j for j in args.joints.split(",") if j.strip()],
+        [k for k in args.keypoints.split(",") if k.strip()], run, args.images,
+        config_from_args(PartConfig, args), config_from_args(ShapeFitConfig, args),
+    )  # fmt: skip
     save_prior(args.out, rec)
-    print(
-        f"{len(ids)} fits with {kps} labelled: part keypoint error {np.mean(rot.err_before):.1f} "
-        f"px in the fits, {np.mean(rot.err_after):.1f} px with the part rotations"
-    )
+    for k, rot in enumerate(rounds, 1):
+        print(
+            f"round {k}: {len(rot.ids)} fits with the part labelled; part keypoint error "
+            f"{np.mean(rot.err_before):.1f} px in the fits, {np.mean(rot.err_after):.1f} px with "
+            "the part rotations"
+        )
     _print_pose_record(rec, args.out)
 
 
@@ -280,6 +269,11 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--licence", default="", help="licence of the input data (recorded)")
         add_config_arguments(sp, ShapeFitConfig)
 
+    def joints_out(sp) -> None:
+        sp.add_argument("--joints", required=True,
+                        help="comma-separated joint names or indices (not the root)")  # fmt: skip
+        sp.add_argument("--out", required=True, help="output prior .npz")
+
     q = sub.add_parser("quadruped", help="shipped prior of the built-in quadruped")
     q.add_argument("--samples", default=str(DEFAULT_SAMPLES), help="family samples .npz")
     common(q, str(DEFAULT_QUADRUPED_PRIOR_FILE), str(DEFAULT_PLOT), "builtin_quadruped")
@@ -305,34 +299,29 @@ def build_parser() -> argparse.ArgumentParser:
 
     pf = sub.add_parser("pose-fits", help="a pose prior over some joints from fit results")
     pf.add_argument("folder", help="scripts/fit.py instance results (<out>/instances)")
-    pf.add_argument(
-        "--joints",
-        required=True,
-        help="comma-separated joint names or indices of the model (not the root)",
-    )
     pf.add_argument("--classes", default=None, help="keep only fits of these classes (a,b,...)")
-    pf.add_argument("--out", required=True, help="output prior .npz")
     pf.add_argument(
         "--model",
         default="builtin_quadruped",
         help="model spec/path the fits are of (default: builtin_quadruped)",
     )
+    joints_out(pf)
     add_config_arguments(pf, ShapeFitConfig)
     add_config_arguments(pf, FitResultsConfig)
     pf.set_defaults(func=cmd_pose_fits)
 
-    pp = sub.add_parser("part-pose", help="a part's pose prior from held-out fits + labels")
-    pp.add_argument("fits", help="instance results of fits with the part's keypoints held out")
-    pp.add_argument("annotations", help="the annotations those fits were made from")
+    pp = sub.add_parser("part-pose", help="a part's pose prior learned from annotated images")
+    pp.add_argument("annotations", help="images with the part annotated (any fit.py format)")
+    pp.add_argument("--work", required=True,
+                    help="folder for each round's fits and prior (resumable)")  # fmt: skip
     pp.add_argument("--images", default=None, help="image folder of the annotations")
-    pp.add_argument("--joints", required=True, help="the part's joints (names or indices)")
     pp.add_argument("--keypoints", required=True, help="the part's keypoints (layout names)")
-    pp.add_argument("--out", required=True, help="output prior .npz")
     pp.add_argument(
-        "--model",
-        default="builtin_quadruped",
-        help="model spec/path the fits are of (default: builtin_quadruped)",
+        "--run-config",
+        default=None,
+        help="fit settings (scripts/fit.py --save-config JSON; default: fit.py's)",
     )
+    joints_out(pp)
     add_config_arguments(pp, ShapeFitConfig)
     add_config_arguments(pp, PartConfig)
     pp.set_defaults(func=cmd_part_pose)

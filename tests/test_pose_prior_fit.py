@@ -388,3 +388,63 @@ def test_a_smplify_mixture_file_drives_a_human_fit(tmp_path):
     fit = BodyFitter(human, cfg, shape, limits, pose_prior=pose).fit(syn.obs)
     assert all(q.status == "ok" and q.learned_pose_energy >= -1e-4 for q in fit.quality)
     assert all(q.pose_energy == 0 for q in fit.quality)  # every body joint is the mixture's
+
+
+def test_learning_rounds_refit_with_the_prior_resume_and_refuse_bad_requests(tmp_path):
+    """learn_part_prior: round 1 fits with the tips held out, round 2 refits with round 1's
+    prior (its fits carry the learned energy); a second call refits nothing."""
+    from pathlib import Path
+
+    from fitting.part_prior import PartConfig, learn_part_prior
+    from fitting.run import RunConfig
+    from tests.conftest import fast_fit_config
+
+    examples = Path(__file__).resolve().parents[1] / "examples"
+    (dog,) = [d for d in json.loads((examples / "annotations.json").read_text())
+              if d["instances"][0].get("class") == "dog"]  # fmt: skip
+    recs = []
+    for k in range(3):
+        r = json.loads(json.dumps(dog))
+        r["instances"][0]["id"] = f"d{k}"
+        recs.append(r)
+    ann = tmp_path / "dogs.json"
+    ann.write_text(json.dumps(recs))
+    fast = fast_fit_config(10, 20, yaw_hypotheses=4, select_iterations=5, silhouette_iterations=5)
+    run = RunConfig(quadruped_model="builtin_quadruped", fit=fast, mimic=False, overlays=False,
+                    mesh_formats=(), holdout=("chin",))  # fmt: skip
+    work, tips = tmp_path / "work", ["left_ear_tip", "right_ear_tip"]
+    rec, rounds = learn_part_prior(ann, work, ["LEar", "REar"], tips, run, examples,
+                                   PartConfig(rounds=2))  # fmt: skip
+    assert len(rounds) == 2 and rounds[1].ids == ["d0", "d1", "d2"]
+    for k in (1, 2):
+        assert (work / f"round{k}" / "part_prior.npz").is_file()
+    # a short fit of a rendered dog: its ear tips cannot all be reached by ear rotations alone
+    # (measured 12.8 -> 8.6 px in round 1, 9.3 -> 8.4 px in round 2, whose prior moved them)
+    assert rounds[0].err_after.mean() < 0.8 * rounds[0].err_before.mean()
+    assert all((r.err_after <= r.err_before + 1e-6).all() for r in rounds)
+    assert rounds[1].err_before.mean() < rounds[0].err_before.mean()
+    q1 = json.loads((work / "round1" / "instances" / "d0.json").read_text())
+    q2 = json.loads((work / "round2" / "instances" / "d0.json").read_text())
+    assert q1["quality"]["learned_pose_energy"] is None  # NaN is written as null
+    assert np.isfinite(q2["quality"]["learned_pose_energy"])
+    assert set(q2["metrics"]) >= {"holdout_pck@0.15"}  # tips and chin held out, evaluated
+    assert rec.joints.tolist() == [33, 34]
+    stamp = (work / "round2" / "instances" / "d0.json").stat().st_mtime_ns
+    again, _ = learn_part_prior(ann, work, ["LEar", "REar"], tips, run, examples,
+                                PartConfig(rounds=2))  # fmt: skip
+    assert (work / "round2" / "instances" / "d0.json").stat().st_mtime_ns == stamp
+    np.testing.assert_allclose(again.means, rec.means)
+    from bodymodels.config import save_config
+
+    save_config(tmp_path / "run.json", run)  # the command line, on the same (finished) rounds
+    out = tmp_path / "ears.npz"
+    argv = ["part-pose", str(ann), "--work", str(work), "--images", str(examples), "--joints",
+            "LEar,REar", "--keypoints", ",".join(tips), "--run-config", str(tmp_path / "run.json"),
+            "--out", str(out)]  # fmt: skip
+    assert _build_priors_main()(argv) == 0
+    np.testing.assert_allclose(load_pose_prior(out).means.numpy()[0], rec.means[0], atol=1e-6)
+    with pytest.raises(ValueError, match="rounds set it"):
+        learn_part_prior(ann, work, ["LEar"], tips, dataclasses.replace(
+            run, quadruped_pose_prior="x.npz"), examples)  # fmt: skip
+    with pytest.raises(ValueError, match="no single class"):
+        learn_part_prior(ann, work, ["LEar"], ["nope"], run, examples)
