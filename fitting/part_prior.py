@@ -30,6 +30,8 @@ from __future__ import annotations
 
 import json
 import logging
+import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -59,14 +61,17 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 _PARAMS = ("betas", "pose", "transl", "focal")  # arrays of a fit's <id>.npz used here
+_JIT_DEPRECATION = "`torch.jit.script` is deprecated"
+MAX_STEP = 0.25  # rad: the largest change of one joint's rotation in one Gauss-Newton step
 
 
 @dataclass
 class PartConfig:
     """How the part's joints are fitted to its held-out keypoints (:func:`part_rotations`)."""
 
-    iterations: int = 100
-    """L-BFGS iterations (all instances together; their problems are independent)."""
+    iterations: int = 50
+    """Levenberg-Marquardt iterations at most (every instance its own damped Gauss-Newton
+    problem; batched, but no instance affects another's steps)."""
 
     anchor: float = 1e-5
     """Weight of the squared change of the part's rotations from the fit's (rad^2, against
@@ -161,18 +166,44 @@ def part_rotations(
     (grad,) = torch.autograd.grad((px0 * conf[..., None]).sum(), r)
     observed = grad.norm(dim=-1) > 1e-9
     before = pixel_err(px0)
-    opt = torch.optim.LBFGS(
-        [r], max_iter=cfg.iterations, line_search_fn="strong_wolfe", tolerance_change=1e-12
-    )
+    n, m = r0.shape[:2]
+    w = conf.clamp_min(0).sqrt()[..., None] / s[:, None, None]
 
-    def closure() -> torch.Tensor:
-        opt.zero_grad()
-        res = ((project(r) - kp) ** 2).sum(-1) * conf / (s[:, None] ** 2)
-        loss = res.sum() + cfg.anchor * ((r - r0) ** 2).sum()
-        loss.backward()
-        return loss
+    def residuals(x: torch.Tensor) -> torch.Tensor:
+        """(N,R): weighted pixel residuals of the part's keypoints, then the anchor's."""
+        kp_r = ((project(x) - kp) * w).reshape(n, -1)
+        return torch.cat([kp_r, math.sqrt(cfg.anchor) * (x - r0).reshape(n, -1)], dim=1)
 
-    opt.step(closure)
+    x = r0.clone()
+    lam = torch.full((n,), 1e-3, dtype=dt)
+    active = torch.ones(n, dtype=torch.bool)
+    eye = torch.eye(3 * m, dtype=dt)
+    for _ in range(cfg.iterations):
+        res = residuals(x)
+        cost = (res * res).sum(-1)
+        with warnings.catch_warnings():  # torch's forward-AD set-up uses deprecated jit.script
+            warnings.filterwarnings("ignore", _JIT_DEPRECATION, DeprecationWarning)
+            jac = torch.stack([  # (N,R,3M): a forward-mode pass per variable, all instances at once
+                torch.func.jvp(residuals, (x,), (_unit(x, k),))[1] for k in range(3 * m)
+            ], dim=-1)  # fmt: skip
+        h = jac.transpose(1, 2) @ jac
+        g = (jac.transpose(1, 2) @ res[..., None])[..., 0]
+        diag = torch.diag_embed(torch.diagonal(h, dim1=1, dim2=2)) + 1e-12 * eye
+        damp = lam[:, None, None] * diag
+        step = torch.linalg.solve(h + damp, -g).reshape(n, m, 3)
+        norm = step.norm(dim=-1, keepdim=True)  # at most MAX_STEP rad per joint and step
+        step = step * (MAX_STEP / norm.clamp_min(MAX_STEP))
+        trial = residuals(x + step)
+        new_cost = (trial * trial).sum(-1)
+        better = (new_cost < cost) & active
+        x = torch.where(better[:, None, None], x + step, x)
+        lam = torch.where(better, (lam / 3).clamp_min(1e-12), lam * 4)
+        # an instance stops on its own test, so its steps never depend on the others'
+        small = (cost - new_cost <= 1e-6 * cost) | (step.flatten(1).norm(dim=-1) < 1e-7)
+        active &= ~((lam > 1e8) | (better & small))
+        if not bool(active.any()):
+            break
+    r = x.detach()
     with torch.no_grad():
         after = pixel_err(project(r))
     return PartRotations(
@@ -180,6 +211,13 @@ def part_rotations(
         observed.cpu().numpy(), before.double().cpu().numpy(), after.double().cpu().numpy(),
         model.name,
     )  # fmt: skip
+
+
+def _unit(x: torch.Tensor, k: int) -> torch.Tensor:
+    """A tangent of ``x`` (N,M,3) with 1 at flat variable ``k`` of every instance."""
+    t = torch.zeros_like(x).reshape(x.shape[0], -1)
+    t[:, k] = 1.0
+    return t.reshape(x.shape)
 
 
 def load_part_fits(

@@ -202,6 +202,9 @@ def test_part_rotations_bring_the_part_onto_its_labels_and_say_what_they_observe
     assert float(d[conf[:, tips] > 0].max()) < 0.05
     # one keypoint leaves the twist free: the rotations need not be the true ones, but their
     # swing (the direction of the ear) is; the tip positions above say so
+    one = part_rotations(model, {k: v[2:3] for k, v in params.items()}, kp[2:3], conf[2:3],
+                         "stanford_extra24", ears, scale[2:3])  # fmt: skip
+    np.testing.assert_allclose(one.rotations[0], rot.rotations[2], atol=1e-9)  # no cross-talk
 
 
 def test_part_pose_prior_is_per_joint_from_observing_rows_and_leaves_rows_out(quad):
@@ -414,7 +417,7 @@ def test_learning_rounds_refit_with_the_prior_resume_and_refuse_bad_requests(tmp
                     mesh_formats=(), holdout=("chin",))  # fmt: skip
     work, tips = tmp_path / "work", ["left_ear_tip", "right_ear_tip"]
     rec, rounds = learn_part_prior(ann, work, ["LEar", "REar"], tips, run, examples,
-                                   PartConfig(rounds=2))  # fmt: skip
+                                   PartConfig(rounds=2, iterations=15))  # fmt: skip
     assert len(rounds) == 2 and rounds[1].ids == ["d0", "d1", "d2"]
     for k in (1, 2):
         assert (work / f"round{k}" / "part_prior.npz").is_file()
@@ -431,7 +434,7 @@ def test_learning_rounds_refit_with_the_prior_resume_and_refuse_bad_requests(tmp
     assert rec.joints.tolist() == [33, 34]
     stamp = (work / "round2" / "instances" / "d0.json").stat().st_mtime_ns
     again, _ = learn_part_prior(ann, work, ["LEar", "REar"], tips, run, examples,
-                                PartConfig(rounds=2))  # fmt: skip
+                                PartConfig(rounds=2, iterations=15))  # fmt: skip
     assert (work / "round2" / "instances" / "d0.json").stat().st_mtime_ns == stamp
     np.testing.assert_allclose(again.means, rec.means)
     from bodymodels.config import save_config
@@ -440,7 +443,7 @@ def test_learning_rounds_refit_with_the_prior_resume_and_refuse_bad_requests(tmp
     out = tmp_path / "ears.npz"
     argv = ["part-pose", str(ann), "--work", str(work), "--images", str(examples), "--joints",
             "LEar,REar", "--keypoints", ",".join(tips), "--run-config", str(tmp_path / "run.json"),
-            "--out", str(out)]  # fmt: skip
+            "--out", str(out), "--iterations", "15", "--rounds", "2"]  # fmt: skip
     assert _build_priors_main()(argv) == 0
     np.testing.assert_allclose(load_pose_prior(out).means.numpy()[0], rec.means[0], atol=1e-6)
     with pytest.raises(ValueError, match="rounds set it"):
