@@ -82,35 +82,13 @@ class PartConfig:
     min_instances: int = 3
     """Joints observed in fewer instances than this are refused."""
 
-    rounds: int = 2
+    rounds: int = 1
     """Learning rounds (:func:`learn_part_prior`): 1 learns from fits without the prior; each
     further round refits the images with the last round's prior and relearns it from those
-    fits (on 12 StanfordExtra dogs, leave-one-out, held-out PCK@0.15 0.79 with 1 round, 0.82
-    with 2; bench/bench_pose_prior.py)."""
-
-
-@dataclass
-class PartRotations:
-    """Per instance, the rotations of a part's joints that fit its held-out keypoints.
-
-    Attributes:
-        ids: (N,) instance ids.
-        joints: (M,) joint indices of the model.
-        rotations: (N,M,3) local axis-angle rotations, radians, the model's joint frames.
-        observed: (N,M) whether a labelled keypoint of the part moves with that joint (only
-            those rows are samples of that joint).
-        err_before: (N,) mean pixel error of the part's labelled keypoints in the fit.
-        err_after: (N,) the same with the fitted part rotations.
-    """
-
-    ids: list[str]
-    joints: list[int]
-    rotations: np.ndarray
-    observed: np.ndarray
-    err_before: np.ndarray
-    err_after: np.ndarray
-    model_name: str = ""
-    notes: list[str] = field(default_factory=list)
+    fits. On the 12 StanfordExtra dogs (leave-one-out, bench/bench_pose_prior.py) 2 rounds
+    gave held-out PCK@0.15 0.79 against 0.76 for 1, but earlier versions of this code measured
+    0.74 against 0.79 and 0.82 against 0.79: with 11 dogs to learn from, the second round's
+    mean moves by ~0.1 rad with small changes of the fits, so it is not the default."""
 
 
 def part_rotations(
