@@ -91,6 +91,30 @@ class PartConfig:
     mean moves by ~0.1 rad with small changes of the fits, so it is not the default."""
 
 
+@dataclass
+class PartRotations:
+    """Per instance, the rotations of a part's joints that fit its held-out keypoints.
+
+    Attributes:
+        ids: (N,) instance ids.
+        joints: (M,) joint indices of the model.
+        rotations: (N,M,3) local axis-angle rotations, radians, the model's joint frames.
+        observed: (N,M) whether a labelled keypoint of the part moves with that joint (only
+            those rows are samples of that joint).
+        err_before: (N,) mean pixel error of the part's labelled keypoints in the fit.
+        err_after: (N,) the same with the fitted part rotations.
+    """
+
+    ids: list[str]
+    joints: list[int]
+    rotations: np.ndarray
+    observed: np.ndarray
+    err_before: np.ndarray
+    err_after: np.ndarray
+    model_name: str = ""
+    notes: list[str] = field(default_factory=list)
+
+
 def part_rotations(
     model: BodyModel,
     params: dict[str, torch.Tensor],
