@@ -41,7 +41,7 @@ from bodymodels.layouts import get_layout
 from fitting.part_prior import PartConfig, learn_part_prior, resolve_part_joints
 from fitting.readers import read_annotations
 from fitting.run import RunConfig, run_fit
-from priors.build import fit_pose_prior, poses_from_fit_results
+from priors.build_pose import fit_pose_prior, poses_from_fit_results
 from priors.io import load_prior_record, save_prior
 
 ROOT = Path(__file__).resolve().parents[1]

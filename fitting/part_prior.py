@@ -33,7 +33,7 @@ import logging
 import math
 import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -44,7 +44,7 @@ from bodymodels.model import BodyModel
 from bodymodels.rotations import axis_angle_to_matrix
 from fitting.camera import project_perspective
 from fitting.readers import read_annotations
-from priors.build import block_diagonal_pose_prior, fit_pose_prior, resolve_joints
+from priors.build_pose import block_diagonal_pose_prior, fit_pose_prior, resolve_joints
 from priors.config import ShapeFitConfig
 from priors.io import PriorRecord, save_prior
 
@@ -103,6 +103,7 @@ class PartRotations:
             those rows are samples of that joint).
         err_before: (N,) mean pixel error of the part's labelled keypoints in the fit.
         err_after: (N,) the same with the fitted part rotations.
+        model_name: the model of the fits.
     """
 
     ids: list[str]
@@ -112,7 +113,6 @@ class PartRotations:
     err_before: np.ndarray
     err_after: np.ndarray
     model_name: str = ""
-    notes: list[str] = field(default_factory=list)
 
 
 def part_rotations(

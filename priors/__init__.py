@@ -7,7 +7,8 @@ Modules:
 - :mod:`priors.joint_limits` — squared-hinge joint-limit penalties (SMAL and SMPL tables);
 - :mod:`priors.io` — the ``.npz`` prior format, official SMAL loaders, shipped defaults;
 - :mod:`priors.estimate` — Ledoit–Wolf shrinkage, eigenvalue floor, trimming, EM (numpy);
-- :mod:`priors.build` / :mod:`priors.register` — builders from tables, meshes and fit results;
+- :mod:`priors.build` / :mod:`priors.register` — shape-prior builders from tables, meshes and
+  fit results; :mod:`priors.build_pose` — pose priors from poses and fit results;
 - :mod:`priors.report` — plots (OpenCV).
 
 Imports :mod:`bodymodels` only.
@@ -16,11 +17,16 @@ Imports :mod:`bodymodels` only.
 from priors.build import (
     BuildReport,
     ShapeSamples,
-    fit_pose_prior,
     fit_shape_prior,
     read_shape_table,
     samples_from_fit_results,
     samples_from_meshes,
+)
+from priors.build_pose import (
+    block_diagonal_pose_prior,
+    fit_pose_prior,
+    pose_prior_from_fit_results,
+    poses_from_fit_results,
 )
 from priors.config import FitResultsConfig, RegistrationConfig, ShapeFitConfig, TableConfig
 from priors.estimate import InsufficientSamplesError, ledoit_wolf
@@ -68,6 +74,7 @@ __all__ = [
     "ShapeFitConfig",
     "ShapeSamples",
     "TableConfig",
+    "block_diagonal_pose_prior",
     "canonical_class_name",
     "default_shape_prior",
     "fit_pose_prior",
@@ -75,6 +82,8 @@ __all__ = [
     "joint_limits_for_model",
     "ledoit_wolf",
     "model_fingerprint",
+    "pose_prior_from_fit_results",
+    "poses_from_fit_results",
     "load_pose_prior",
     "load_pose_prior_for_model",
     "load_prior_record",

@@ -50,11 +50,11 @@ from bodymodels.config import add_config_arguments, config_from_args  # noqa: E4
 from fitting.part_prior import PartConfig  # noqa: E402
 from priors.build import (  # noqa: E402
     fit_shape_prior,
-    pose_prior_from_fit_results,
     read_shape_table,
     samples_from_fit_results,
     samples_from_meshes,
 )
+from priors.build_pose import pose_prior_from_fit_results  # noqa: E402
 from priors.config import (  # noqa: E402
     FitResultsConfig,
     RegistrationConfig,

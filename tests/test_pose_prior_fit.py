@@ -23,7 +23,7 @@ from fitting.part_prior import (
 )
 from fitting.synthetic import make_synthetic
 from priors import GaussianPosePrior, MixturePosePrior
-from priors.build import (
+from priors.build_pose import (
     block_diagonal_pose_prior,
     fit_pose_prior,
     pose_prior_from_fit_results,

@@ -9,7 +9,7 @@ from scipy.stats import multivariate_normal
 
 from bodymodels.rotations import axis_angle_to_matrix
 from bodymodels.skeletons import SMAL_JOINT_NAMES, SMPL_JOINT_NAMES
-from priors.build import fit_pose_prior
+from priors.build_pose import fit_pose_prior
 from priors.config import ShapeFitConfig
 from priors.io import load_pose_prior, load_smal_pose_prior, save_prior
 from priors.joint_limits import (

@@ -296,7 +296,7 @@ def test_prior_files_reach_the_fitter_and_bad_ones_stop_the_run(tmp_path):
     record carries its energy); a prior of another model or a missing file is an error."""
     from pathlib import Path
 
-    from priors.build import fit_pose_prior
+    from priors.build_pose import fit_pose_prior
     from priors.io import load_prior_record, save_prior
 
     quad = load_model("builtin_quadruped")
