@@ -266,3 +266,17 @@ def test_config_rejects_bad_values():
         PseudoLabelConfig(engine="spark")
     with pytest.raises(ValueError):
         PseudoLabelConfig(shard_size=0)
+
+
+def test_prior_files_reach_the_labelling_fits():
+    """The pseudo-labeller's prior-file options become its fit run's (scripts/fit.py's)."""
+    import dataclasses
+
+    from fitting.pseudolabel.config import PseudoLabelConfig
+    from fitting.pseudolabel.engine_local import _run_config
+
+    names = ("human_shape_prior", "human_pose_prior", "quadruped_shape_prior",
+             "quadruped_pose_prior")  # fmt: skip
+    cfg = dataclasses.replace(PseudoLabelConfig(), **{n: f"{n}.npz" for n in names})
+    run = _run_config(cfg)
+    assert all(getattr(run, n) == f"{n}.npz" for n in names)

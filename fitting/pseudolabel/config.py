@@ -45,6 +45,15 @@ class PseudoLabelConfig:
         "help": "human model: a file path, 'smpl', 'human' or 'builtin_human'"})
     quadruped_model: str = field(default="quadruped", metadata={
         "help": "quadruped model: a file path, 'smal', 'quadruped' or 'builtin_quadruped'"})
+    human_shape_prior: str | None = field(default=None, metadata={
+        "help": "shape prior file for the human model (as scripts/fit.py's)"})
+    human_pose_prior: str | None = field(default=None, metadata={
+        "help": "pose prior file for the human model (as scripts/fit.py's)"})
+    quadruped_shape_prior: str | None = field(default=None, metadata={
+        "help": "shape prior file for the quadruped model (as scripts/fit.py's)"})
+    quadruped_pose_prior: str | None = field(default=None, metadata={
+        "help": "pose prior file for the quadruped model, e.g. an ear prior from "
+                "scripts/build_priors.py part-pose (as scripts/fit.py's)"})
     layout: str | None = field(default=None, metadata={
         "help": "keypoint layout of the annotations when it cannot be recognised"})
     class_override: str | None = field(default=None, metadata={

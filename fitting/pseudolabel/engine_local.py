@@ -52,6 +52,10 @@ def _family(init) -> str | None:
 
 def _run_config(cfg: PseudoLabelConfig) -> RunConfig:
     return RunConfig(human_model=cfg.human_model, quadruped_model=cfg.quadruped_model,
+                     human_shape_prior=cfg.human_shape_prior,
+                     human_pose_prior=cfg.human_pose_prior,
+                     quadruped_shape_prior=cfg.quadruped_shape_prior,
+                     quadruped_pose_prior=cfg.quadruped_pose_prior,
                      layout=cfg.layout, class_override=cfg.class_override,
                      default_family=cfg.default_family, batch_size=cfg.batch_size,
                      threads=cfg.threads, mesh_formats=(), overlays=False, mimic=False,
