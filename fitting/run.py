@@ -73,8 +73,8 @@ class RunConfig:
     human_pose_prior: str | None = field(
         default=None,
         metadata={
-            "help": "pose prior file for the human model (scripts/build_priors.py pose-fits, "
-            "or a converted SMPLify mixture); unset: the L2 pose prior"
+            "help": "pose prior file for the human model (scripts/build_priors.py part-pose, "
+            "pose-fits or smplify-gmm) for the joints it covers; unset: the L2 pose prior"
         },
     )
     quadruped_shape_prior: str | None = field(
@@ -88,7 +88,8 @@ class RunConfig:
         default=None,
         metadata={
             "help": "pose prior file for the quadruped model (scripts/build_priors.py "
-            "pose-fits, or smal-official --pose for official SMAL); unset: the L2 pose prior"
+            "part-pose, pose-fits or smal-official --pose) for the joints it covers; unset: "
+            "the L2 pose prior"
         },
     )
     layout: str | None = field(

@@ -41,8 +41,9 @@ def poses_from_fit_results(
 ) -> tuple[np.ndarray, list[str], str, FitResultsSummary]:
     """Collect the poses of successful fits from a ``scripts/fit.py`` output folder.
 
-    The same files and skipping rules as :func:`samples_from_fit_results`; ``<id>.npz`` holds
-    ``pose`` (J,3), the local axis-angle joint rotations (radians) in the model's joint frames.
+    The same files and skipping rules as :func:`priors.build.samples_from_fit_results`;
+    ``<id>.npz`` holds ``pose`` (J,3), the local axis-angle joint rotations (radians) in the
+    model's joint frames.
 
     Args:
         folder: the fit results (``<out>/instances`` of a ``scripts/fit.py`` run).
