@@ -19,23 +19,30 @@ def default_priors(model: BodyModel):
     models without a shipped prior use a standard normal over betas (None). Joint limits come
     from the model's kinematic family (SMPL or SMAL tables).
     """
+    return _shipped_shape_prior(model), _joint_limits(model)
+
+
+def _shipped_shape_prior(model: BodyModel):
     from priors.io import default_shape_prior
+
+    if model.body_class != "quadruped":
+        return None
+    try:
+        shape = default_shape_prior(model.name, dtype=model.v_template.dtype)
+    except FileNotFoundError as exc:
+        log.warning("%s; using a standard normal shape prior", exc)
+        return None
+    return shape if shape.dim == model.num_betas else shape.truncated(model.num_betas)
+
+
+def _joint_limits(model: BodyModel):
     from priors.joint_limits import joint_limits_for_model
 
-    shape = None
-    if model.body_class == "quadruped":
-        try:
-            shape = default_shape_prior(model.name, dtype=model.v_template.dtype)
-        except FileNotFoundError as exc:
-            log.warning("%s; using a standard normal shape prior", exc)
-        if shape is not None and shape.dim != model.num_betas:
-            shape = shape.truncated(model.num_betas)
     try:
-        limits = joint_limits_for_model(model, dtype=model.v_template.dtype)
+        return joint_limits_for_model(model, dtype=model.v_template.dtype)
     except ValueError as exc:
         log.warning("%s; fitting without joint limits", exc)
-        limits = None
-    return shape, limits
+        return None
 
 
 def model_priors(
@@ -58,10 +65,11 @@ def model_priors(
     """
     from priors.io import load_pose_prior_for_model, load_shape_prior
 
-    shape, limits = default_priors(model)
     dtype = model.v_template.dtype
-    if shape_path is not None:
-        shape = load_shape_prior(_existing(shape_path, "shape"), model.name, dtype)
+    if shape_path is None:
+        shape = _shipped_shape_prior(model)
+    else:
+        shape = load_shape_prior(shape_path, model.name, dtype)
         if shape.dim < model.num_betas:
             raise ValueError(
                 f"{shape_path}: shape prior over {shape.dim} betas; model {model.name!r} has "
@@ -69,16 +77,5 @@ def model_priors(
             )
         if shape.dim > model.num_betas:
             shape = shape.truncated(model.num_betas)
-    pose = None
-    if pose_path is not None:
-        pose = load_pose_prior_for_model(_existing(pose_path, "pose"), model, dtype)
-    return shape, limits, pose
-
-
-def _existing(path: str | Path, what: str) -> Path:
-    p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(
-            f"{what} prior file {p} does not exist (build one with scripts/build_priors.py)"
-        )
-    return p
+    pose = None if pose_path is None else load_pose_prior_for_model(pose_path, model, dtype)
+    return shape, _joint_limits(model), pose

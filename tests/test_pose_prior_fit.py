@@ -451,3 +451,20 @@ def test_learning_rounds_refit_with_the_prior_resume_and_refuse_bad_requests(tmp
             run, quadruped_pose_prior="x.npz"), examples)  # fmt: skip
     with pytest.raises(ValueError, match="no single class"):
         learn_part_prior(ann, work, ["LEar"], ["nope"], run, examples)
+
+
+def test_shape_prior_files_replace_the_shipped_one(quad, tmp_path):
+    from priors.io import DEFAULT_QUADRUPED_PRIOR_FILE, load_prior_record
+
+    shipped, _ = default_priors(quad)
+    shape, limits, pose = model_priors(quad, shape_path=DEFAULT_QUADRUPED_PRIOR_FILE)
+    assert pose is None and limits is not None and shape.class_names == shipped.class_names
+    np.testing.assert_allclose(shape.means.numpy(), shipped.means.numpy())
+    rec = load_prior_record(DEFAULT_QUADRUPED_PRIOR_FILE)
+    short = dataclasses.replace(
+        rec, means=rec.means[..., :5], covs=rec.covs[..., :5, :5], param_names=rec.param_names[:5],
+        pooled_mean=None, pooled_cov=None,
+    )  # fmt: skip
+    save_prior(tmp_path / "short.npz", short)
+    with pytest.raises(ValueError, match="over 5 betas"):
+        model_priors(quad, shape_path=tmp_path / "short.npz")
