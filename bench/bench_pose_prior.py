@@ -38,6 +38,7 @@ from timing import append_results, run_header  # bench/timing.py
 
 from bodymodels import BodyModel, load_model
 from bodymodels.layouts import get_layout
+from fitting.metrics import pck, pck_norm_mask_area
 from fitting.part_prior import PartConfig, learn_part_prior, resolve_part_joints
 from fitting.readers import read_annotations
 from fitting.run import RunConfig, run_fit
@@ -50,22 +51,23 @@ HELD_OUT = ("tail_end", "chin", "left_ear_tip", "right_ear_tip")  # the issue's 
 
 
 def held_out_hits(records: dict[str, dict], insts, layout: str) -> dict[str, list[bool]]:
-    """Per held-out keypoint, whether each labelled one lies within 0.15 sqrt(mask area)."""
-    names = get_layout(layout).names
+    """Per held-out keypoint, whether each labelled one is a PCK@0.15 hit (sqrt mask area,
+    :mod:`fitting.metrics`); a failed fit misses all of its labelled ones."""
+    idx = [get_layout(layout).names.index(n) for n in HELD_OUT]
     hits: dict[str, list[bool]] = {n: [] for n in HELD_OUT}
     for inst in insts:
         rec = records[inst.id]
-        if rec.get("status") != "ok":
-            for n in HELD_OUT:
-                if inst.confidence[names.index(n)] > 0:
-                    hits[n].append(False)
-            continue
-        pred = np.asarray(rec["keypoints_2d"])
-        norm = np.sqrt(inst.mask.load().sum())
-        for n in HELD_OUT:
-            k = names.index(n)
-            if inst.confidence[k] > 0:
-                hits[n].append(bool(np.linalg.norm(pred[k] - inst.keypoints[k]) < 0.15 * norm))
+        labelled = torch.as_tensor(inst.confidence[idx] > 0)[None]
+        if rec.get("status") == "ok":
+            pred = torch.as_tensor(rec["keypoints_2d"], dtype=torch.float64)[None, idx]
+            gt = torch.tensor(inst.keypoints, dtype=torch.float64)[None, idx]
+            norm = pck_norm_mask_area(torch.as_tensor(inst.mask.load())[None])
+            one = [
+                pck(pred[:, [j]], gt[:, [j]], labelled[:, [j]], 0.15, norm) for j in range(len(idx))
+            ]
+        for j, n in enumerate(HELD_OUT):
+            if labelled[0, j]:
+                hits[n].append(rec.get("status") == "ok" and bool(one[j][0] == 1))
     return hits
 
 
