@@ -25,11 +25,13 @@ Stages, for ``B`` independent instances fitted together:
 Instances never interact, except the frames of one sequence in stage 5: every other term is
 per instance, the optimiser is elementwise (:class:`fitting.optim.BatchedAdam`), and converged
 or failed instances are frozen (a sequence's frames together).
+
+The free variables of all problems live in one :class:`fitting.state.FitState`; the prior
+terms are :class:`fitting.prior_terms.FitPriors`'s.
 """
 
 from __future__ import annotations
 
-import copy
 import logging
 import math
 from dataclasses import dataclass
@@ -43,15 +45,16 @@ from fitting.camera import BODY_TO_CAMERA, project_perspective
 from fitting.config import FitConfig
 from fitting.objective import (
     keypoint_term,
-    pose_l2,
     sequence_triples,
     temporal_term,
     torso_weights,
 )
 from fitting.optim import BatchedAdam, ConvergenceTracker
 from fitting.parts import part_moves
+from fitting.prior_terms import FitPriors
 from fitting.problem import BodyParams, FitQuality, Observations
 from fitting.silhouette import CropGrid, hard_iou, make_crop_grid, outline_term, silhouette_term
+from fitting.state import FitState, take_rows
 
 __all__ = ["BodyFitter", "FitOutput", "yaw_hypotheses"]
 
@@ -101,109 +104,6 @@ class FitOutput:
         )
 
 
-class _State:
-    """Free variables of ``N`` problems, packed into one (N,P) tensor.
-
-    Columns: root axis-angle correction (3), local body pose (3(J-1)), betas (S), image-plane
-    translation (2), log depth (1), log focal (1). The root rotation is
-    ``exp(root_aa) @ root_hyp`` with ``root_hyp`` the fixed starting orientation.
-    """
-
-    def __init__(
-        self,
-        root_hyp: torch.Tensor,
-        x: torch.Tensor,
-        sizes: dict[str, int],
-        adam: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
-    ) -> None:
-        self.root_hyp = root_hyp
-        self.x = x
-        self.sizes = sizes
-        # optimiser moments (m, v, step count) per element, carried across stages
-        self.adam = adam if adam is not None else tuple(torch.zeros_like(x) for _ in range(3))
-        self.slices: dict[str, slice] = {}
-        start = 0
-        for name, n in sizes.items():
-            self.slices[name] = slice(start, start + n)
-            start += n
-
-    @classmethod
-    def pack(cls, root_hyp, root_aa, body_aa, betas, txy, log_tz, log_f) -> _State:
-        parts = {
-            "root_aa": root_aa,
-            "body_aa": body_aa.flatten(1),
-            "betas": betas,
-            "txy": txy,
-            "log_tz": log_tz.reshape(-1, 1),
-            "log_f": log_f.reshape(-1, 1),
-        }
-        sizes = {k: v.shape[1] for k, v in parts.items()}
-        return cls(root_hyp, torch.cat(list(parts.values()), dim=1), sizes)
-
-    def _get(self, name: str) -> torch.Tensor:
-        return self.x[:, self.slices[name]]
-
-    @property
-    def root_aa(self) -> torch.Tensor:
-        return self._get("root_aa")
-
-    @property
-    def body_aa(self) -> torch.Tensor:
-        return self._get("body_aa").reshape(self.x.shape[0], -1, 3)
-
-    @property
-    def betas(self) -> torch.Tensor:
-        return self._get("betas")
-
-    @property
-    def focal(self) -> torch.Tensor:
-        return self._get("log_f")[:, 0].exp()
-
-    def set(self, name: str, value: torch.Tensor) -> None:
-        x = self.x.detach().clone()
-        x[:, self.slices[name]] = value.reshape(x.shape[0], -1)
-        self.x = x
-
-    def column_mask(self, names: tuple[str, ...]) -> torch.Tensor:
-        """(P,) bool: the columns of the named variables."""
-        m = torch.zeros(self.x.shape[1], dtype=torch.bool, device=self.x.device)
-        for n in names:
-            m[self.slices[n]] = True
-        return m
-
-    def index(self, idx) -> _State:
-        return _State(
-            self.root_hyp[idx].clone(),
-            self.x[idx].detach().clone(),
-            self.sizes,
-            tuple(a[idx].clone() for a in self.adam),
-        )
-
-    def assign(self, idx, other: _State) -> None:
-        x, h = self.x.detach().clone(), self.root_hyp.clone()
-        x[idx], h[idx] = other.x.detach(), other.root_hyp
-        self.x, self.root_hyp = x, h
-        adam = tuple(a.clone() for a in self.adam)
-        for a, b in zip(adam, other.adam, strict=True):
-            a[idx] = b
-        self.adam = adam
-
-    def reset_moments(self) -> None:
-        """Forget optimiser moments (when the objective changes substantially)."""
-        self.adam = tuple(torch.zeros_like(self.x) for _ in range(3))
-
-    def rotations(self) -> torch.Tensor:
-        """(N,J,3,3) local rotations, the root composed with its hypothesis (one Rodrigues
-        call: the root and body columns are adjacent)."""
-        n = self.x.shape[0]
-        start, stop = self.slices["root_aa"].start, self.slices["body_aa"].stop
-        rot = axis_angle_to_matrix(self.x[:, start:stop].reshape(n, -1, 3))
-        return torch.cat([rot[:, :1] @ self.root_hyp[:, None], rot[:, 1:]], dim=1)
-
-    def transl(self) -> torch.Tensor:
-        return torch.cat([self._get("txy"), self._get("log_tz").exp()], dim=-1)
-
-
 class BodyFitter:
     """Fits one body model to batches of observations in one keypoint layout.
 
@@ -231,134 +131,32 @@ class BodyFitter:
     ) -> None:
         self.model = model
         self.config = config or FitConfig()
-        self.shape_prior = shape_prior
-        self.joint_limits = joint_limits
+        self.priors = FitPriors(model, shape_prior, joint_limits, pose_prior)
         self.dtype = model.v_template.dtype
         self._parts = part_moves(model)
         human = model.body_class == "human"
         self._class_cfg = self.config.human if human else self.config.quadruped
         self._pose_weight = self._class_cfg.pose_prior
-        self.pose_prior, self._l2_joints, self._pose_nll_floor = None, None, 0.0
-        if pose_prior is not None:
-            self._use_pose_prior(pose_prior)
 
-    def _use_pose_prior(self, prior) -> None:
-        """Check ``prior`` against the model; the L2 prior keeps only the joints it leaves."""
-        nj, where = self.model.num_joints, f"pose prior ({prior.provenance or 'no provenance'})"
-        if prior.num_model_joints is not None and prior.num_model_joints != nj:
-            raise ValueError(
-                f"{where} is for a model of {prior.num_model_joints} joints; "
-                f"{self.model.name!r} has {nj}"
-            )
-        if prior.model_name and prior.model_name != self.model.name:
-            raise ValueError(
-                f"{where} was built for model {prior.model_name!r}, not {self.model.name!r}"
-            )
-        if prior.model_kind and prior.model_kind != self.model.kind:
-            raise ValueError(
-                f"{where} is for the {prior.model_kind!r} kinematic tree; {self.model.name!r} "
-                f"is {self.model.kind!r}"
-            )
-        if 0 in prior.joints or max(prior.joints) >= nj:
-            raise ValueError(
-                f"{where} covers joints {prior.joints}: it must leave out the root (0), which "
-                f"the fitter keeps free, and stay below {nj}"
-            )
-        if prior.means.dtype != self.dtype:  # a converted copy; the caller's stays as it was
-            prior = copy.deepcopy(prior).to(dtype=self.dtype)
-        self.pose_prior = prior
-        self._pose_nll_floor = float(self.pose_prior.nll_const[0].min())
-        keep = torch.ones(nj - 1, dtype=self.dtype, device=self.model.v_template.device)
-        keep[torch.as_tensor(prior.joints) - 1] = 0.0
-        self._l2_joints = keep
+    @property
+    def shape_prior(self):
+        """The class-selective shape prior (or None), :attr:`priors` ``.shape_prior``."""
+        return self.priors.shape_prior
 
-    def _pose_energy(self, body_aa: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Pose prior terms of (B,J-1,3) local axis-angle (radians): ``pose``, the squared
-        norm over the joints no learned prior covers, and ``learned_pose``, twice the learned
-        prior's (max-mixture) negative log-likelihood above its minimum over components'
-        means — the squared Mahalanobis distance for one Gaussian (absent without one)."""
-        terms = {"pose": pose_l2(body_aa, self._l2_joints)}
-        if self.pose_prior is not None:
-            full = torch.cat([body_aa.new_zeros(body_aa.shape[0], 1, 3), body_aa], dim=1)
-            nll = self.pose_prior(full, energy="nll")
-            terms["learned_pose"] = 2.0 * (nll - self._pose_nll_floor)
-        return terms
+    @property
+    def joint_limits(self):
+        """The joint-limit prior (or None)."""
+        return self.priors.joint_limits
 
-    # ------------------------------------------------------------------ priors
-    def _shape_energy(
-        self, betas: torch.Tensor, cls: torch.Tensor | None, probs: torch.Tensor | None
-    ) -> torch.Tensor:
-        if self.shape_prior is None:
-            return (betas * betas).sum(-1)
-        if probs is not None:
-            return self.shape_prior(betas, probs=probs)
-        idx = cls if cls is not None else torch.zeros(betas.shape[0], dtype=torch.long)
-        known = idx >= 0
-        e = self.shape_prior(betas, classes=idx.clamp_min(0))
-        if (~known).any():  # unknown class: the best-fitting class (a soft, data-driven choice)
-            e_all = self.shape_prior.energy_all(betas)
-            e = torch.where(known, e, e_all.min(-1).values)
-        return e
-
-    def _classes_of(
-        self, betas: torch.Tensor, cls: torch.Tensor | None, probs: torch.Tensor | None
-    ) -> torch.Tensor:
-        """(n,) the shape-prior class of each row: the given class, the most probable one with
-        class probabilities, else (unknown, -1, or none given) the best-fitting one."""
-        if probs is not None:
-            return probs.argmax(-1)
-        with torch.no_grad():
-            best = self.shape_prior.energy_all(betas).argmin(-1)
-        return best if cls is None else torch.where(cls >= 0, cls, best)
-
-    def _moment_mahalanobis(self, betas: torch.Tensor, tg: dict) -> torch.Tensor:
-        """(nb,) :meth:`ClassShapePrior.moment_mahalanobis` of each instance's class."""
-        if self.shape_prior is None:
-            return torch.full((betas.shape[0],), float("nan"), dtype=torch.float64)
-        idx = self._classes_of(betas, tg["class_index"], tg["class_probs"])
-        return self.shape_prior.moment_mahalanobis(betas, idx).double().cpu()
-
-    def _initial_betas(self, cls: torch.Tensor | None, n: int) -> torch.Tensor:
-        betas = torch.zeros(n, self.model.num_betas, dtype=self.dtype)
-        if self.shape_prior is None or cls is None:
-            return betas
-        means = self.shape_prior.class_means().to(self.dtype)  # (C,S)
-        known = cls >= 0
-        betas[known] = means[cls[known]]
-        return betas
-
-    def _shape_offsets(self, betas: torch.Tensor, tg: dict, nh: int) -> torch.Tensor:
-        """(nb,A,S) shape restarts for instances whose best hypothesis has ``betas`` (nb,S):
-        ``±sigma`` along the leading principal axes of each instance's class prior (of the
-        class given, the most probable one, or the best-fitting one; N(0, I) without a prior).
-        """
-        n_axes = min(self._class_cfg.shape_hypothesis_axes, self.model.num_betas)
-        nb, s = betas.shape
-        if n_axes <= 0:
-            return betas.new_zeros(nb, 0, s)
-        if self.shape_prior is None:
-            axes = torch.eye(s, dtype=betas.dtype)[None, :n_axes].expand(nb, -1, -1)
-        else:
-            cls, probs = tg["class_index"], tg["class_probs"]
-            cls = self._classes_of(
-                betas,
-                None if cls is None else cls[::nh],
-                None if probs is None else probs[::nh],
-            )
-            axes = self.shape_prior.principal_axes(n_axes).to(betas)[cls]  # (nb,A,S)
-        step = self.config.shape_hypothesis_sigma * axes
-        return torch.cat([step, -step], dim=1)
-
-    def _limit_energy(self, body_aa: torch.Tensor) -> torch.Tensor:
-        if self.joint_limits is None:
-            return torch.zeros(body_aa.shape[0], dtype=body_aa.dtype)
-        root = torch.zeros_like(body_aa[:, :1])
-        return self.joint_limits(torch.cat([root, body_aa], dim=1))
+    @property
+    def pose_prior(self):
+        """The learned pose prior in the fitter's dtype (or None)."""
+        return self.priors.pose_prior
 
     # ------------------------------------------------------------------ energy
     def _energy(
         self,
-        st: _State,
+        st: FitState,
         tg: dict,
         kp_weight: torch.Tensor,
         *,
@@ -381,9 +179,10 @@ class BodyFitter:
         }
         total = w.keypoints * terms["keypoints"]
         if priors:
-            terms["shape"] = self._shape_energy(st.betas, tg["class_index"], tg["class_probs"])
-            terms.update(self._pose_energy(st.body_aa))
-            terms["limits"] = self._limit_energy(st.body_aa)
+            pr = self.priors
+            terms["shape"] = pr.shape_energy(st.betas, tg["class_index"], tg["class_probs"])
+            terms.update(pr.pose_terms(st.body_aa))
+            terms["limits"] = pr.limit_energy(st.body_aa)
             total = (
                 total
                 + w.shape_prior * terms["shape"]
@@ -416,7 +215,7 @@ class BodyFitter:
 
     def _optimise(
         self,
-        st: _State,
+        st: FitState,
         tg: dict,
         names: tuple[str, ...],
         lr: float,
@@ -435,7 +234,7 @@ class BodyFitter:
         """
         if energy is None:
 
-            def energy(s: _State) -> torch.Tensor:
+            def energy(s: FitState) -> torch.Tensor:
                 return self._energy(s, tg, kp_weight, priors=priors, grid=grid)[0]
 
         n = st.x.shape[0]
@@ -468,7 +267,7 @@ class BodyFitter:
 
     def _sequence_stage(
         self,
-        st: _State,
+        st: FitState,
         tg: dict,
         seq: torch.Tensor,
         sil: tuple[torch.Tensor, CropGrid] | None,
@@ -496,7 +295,7 @@ class BodyFitter:
         st.reset_moments()
         ones = torch.ones_like(tg["confidence"])
 
-        def energy(s: _State) -> torch.Tensor:
+        def energy(s: FitState) -> torch.Tensor:
             e = self._energy(s, tg, ones, priors=True)[0]
             rot, transl = s.rotations(), s.transl()
             if sil is not None:
@@ -519,7 +318,7 @@ class BodyFitter:
             groups=inverse,
         )
 
-    def _choose_part_moves(self, st: _State, tg: dict, grid: CropGrid) -> None:
+    def _choose_part_moves(self, st: FitState, tg: dict, grid: CropGrid) -> None:
         """Try the discrete tail/ear alternatives of :mod:`fitting.parts`, part by part: each
         problem takes the move that lowers its full objective (silhouette included) the most,
         if any does. Scoring only, no optimisation: one batched evaluation per part."""
@@ -533,7 +332,7 @@ class BodyFitter:
                 cand = st.index(rep)
                 rot = part.apply(cand.rotations(), torch.arange(m).repeat(n))
                 cand.set("body_aa", matrix_to_axis_angle(rot[:, 1:]))
-                ctg = _take(tg, rep, n)
+                ctg = take_rows(tg, rep, n)
                 e, _ = self._energy(cand, ctg, ones[rep], priors=True, grid=grid.index(rep))
                 e = e.reshape(n, m)
                 best = e.argmin(-1)
@@ -545,7 +344,7 @@ class BodyFitter:
                 st.assign(idx, cand.index(idx * m + best[idx]))
                 log.debug("%s moves taken by %d of %d instances", part.name, len(idx), n)
 
-    def _rigid_energy(self, st: _State, tg: dict, kp_weight: torch.Tensor):
+    def _rigid_energy(self, st: FitState, tg: dict, kp_weight: torch.Tensor):
         """The keypoint term as a function of the root rotation and translation only.
 
         With the body pose and shape fixed, the keypoints for root rotation ``R`` are
@@ -561,7 +360,7 @@ class BodyFitter:
             local = p - j0
         conf = tg["confidence"] * kp_weight
 
-        def energy(s: _State) -> torch.Tensor:
+        def energy(s: FitState) -> torch.Tensor:
             r = axis_angle_to_matrix(s.root_aa) @ s.root_hyp
             kp3d = local @ r.transpose(1, 2) + j0 + s.transl()[:, None]
             px, _ = project_perspective(kp3d, s.focal, tg["principal"])
@@ -571,7 +370,7 @@ class BodyFitter:
         return energy
 
     # ------------------------------------------------------------------ init
-    def _closed_form_placement(self, st: _State, tg: dict, kp_weight: torch.Tensor) -> None:
+    def _closed_form_placement(self, st: FitState, tg: dict, kp_weight: torch.Tensor) -> None:
         """Depth from the 2D/3D spread of the weighted keypoints, position from their centroid.
 
         With ``p`` the model keypoints before translation, centroid ``c3`` and xy-spread ``s3``,
@@ -668,13 +467,13 @@ class BodyFitter:
         nh = hyps.shape[1]
         rep = vidx.repeat_interleave(nh)  # instance index of each problem
         cls = obs.class_index[rep] if obs.class_index is not None else None
-        betas0 = self._initial_betas(cls, len(rep))
+        betas0 = self.priors.initial_betas(cls, len(rep))
         body0 = torch.zeros(len(rep), self.model.num_joints - 1, 3, dtype=dt)
         if init is not None:  # hypothesis 0 of each instance starts from the given parameters
             first = torch.arange(nb) * nh
             betas0[first] = init.betas[vidx].to(dt)
             body0[first] = init.pose[vidx, 1:].to(dt)
-        st = _State.pack(
+        st = FitState.pack(
             hyps.reshape(-1, 3, 3),
             torch.zeros(len(rep), 3, dtype=dt),
             body0,
@@ -699,7 +498,7 @@ class BodyFitter:
         self._closed_form_placement(st, tg, kpw)
         if init is not None and keep_translation:
             first = torch.arange(nb) * nh
-            txy, log_tz = st._get("txy").clone(), st._get("log_tz").clone()
+            txy, log_tz = st.get("txy").clone(), st.get("log_tz").clone()
             txy[first] = init.transl[vidx, :2].to(dt)
             log_tz[first] = init.transl[vidx, 2:].to(dt).clamp_min(_MIN_DEPTH).log()
             st.set("txy", txy)
@@ -731,7 +530,14 @@ class BodyFitter:
             e, _ = self._energy(st, tg, ones, priors=True)
         keep = max(1, min(self._class_cfg.keep_hypotheses, nh))
         top = e.reshape(nb, nh).topk(keep, dim=-1, largest=False).indices  # (nb,keep)
-        offsets = self._shape_offsets(st.betas[torch.arange(nb) * nh + top[:, 0]], tg, nh)
+        cls0, probs0 = tg["class_index"], tg["class_probs"]
+        offsets = self.priors.shape_offsets(
+            st.betas[torch.arange(nb) * nh + top[:, 0]],
+            None if cls0 is None else cls0[::nh],
+            None if probs0 is None else probs0[::nh],
+            self._class_cfg.shape_hypothesis_axes,
+            cfg.shape_hypothesis_sigma,
+        )
         nalt = offsets.shape[1]  # shape restarts of each instance's best hypothesis
         top = torch.cat([top, top[:, :1].expand(nb, nalt)], dim=1)
         per = keep + nalt  # problems per instance
@@ -742,7 +548,7 @@ class BodyFitter:
             betas[:, keep:] += offsets
             st.set("betas", betas.reshape(nb * per, -1))
         iters, hyp = iters[pick], top.flatten()
-        tg = _take(tg, pick, len(rep))
+        tg = take_rows(tg, pick, len(rep))
         n_pose = self._class_cfg.pose_iterations
         tr = self._optimise(st, tg, _POSE_VARS, cfg.lr_pose, n_pose, ones, priors=True)
         iters += tr.iterations
@@ -751,7 +557,7 @@ class BodyFitter:
             e, _ = self._energy(st, tg, ones, priors=True)
         pick = torch.arange(nb) * per + e.reshape(nb, per).argmin(-1)
         st, iters, conv, best = st.index(pick), iters[pick], conv[pick], hyp[pick]
-        tg = _take(tg, pick, nb * per)
+        tg = take_rows(tg, pick, nb * per)
 
         # --- silhouette ------------------------------------------------------------------
         has_mask = torch.tensor(
@@ -769,7 +575,7 @@ class BodyFitter:
             )
             sub = st.index(sidx)
             sub.reset_moments()
-            stg = _take(tg, sidx, nb)
+            stg = take_rows(tg, sidx, nb)
             names_sil = _POSE_VARS
             if cfg.optimise_focal:
                 names_sil = names_sil + ("log_f",)
@@ -807,7 +613,7 @@ class BodyFitter:
                 focal=st.focal,
             )
             e, terms = self._energy(st, tg, ones, priors=True)
-            maha = self._moment_mahalanobis(st.betas, tg)
+            maha = self.priors.moment_mahalanobis(st.betas, tg["class_index"], tg["class_probs"])
             ious = torch.full((nb,), float("nan"), dtype=torch.float64, device="cpu")
             if grid is not None:
                 sidx = torch.nonzero(has_mask).flatten()
@@ -878,14 +684,6 @@ class BodyFitter:
             q.kp_err_px = float(err[i][m].mean()) if m.any() else float("nan")
             q.kp_err_norm = q.kp_err_px / float(scale[i])
         return FitOutput(params, quality, px, kp3d, out.joints)
-
-
-def _take(tg: dict, idx: torch.Tensor, n: int) -> dict:
-    """The per-problem entries (tensors with ``n`` rows) of a task dict, rows ``idx``."""
-    return {
-        k: (v[idx] if torch.is_tensor(v) and v.dim() > 0 and v.shape[0] == n else v)
-        for k, v in tg.items()
-    }
 
 
 def _layout_names(layout: str) -> tuple[str, ...]:

@@ -185,6 +185,7 @@ def test_shape_restarts_never_end_higher(tiny):
 
 
 def test_shape_restart_offsets_follow_the_class_prior(tiny):
+    from fitting.prior_terms import FitPriors
     from priors.shape import ClassShapePrior
 
     s = tiny.num_betas
@@ -192,25 +193,20 @@ def test_shape_restart_offsets_follow_the_class_prior(tiny):
     means = rng.normal(size=(2, s))
     covs = np.stack([np.diag(rng.uniform(0.2, 2.0, s)) for _ in range(2)])
     prior = ClassShapePrior(["cat", "dog"], means, covs, dtype=torch.float64)
-    cfg = dataclasses.replace(
-        FAST,
-        human=dataclasses.replace(FAST.human, shape_hypothesis_axes=2),
-        shape_hypothesis_sigma=1.5,
-    )
-    fitter = BodyFitter(tiny, cfg, shape_prior=prior)
+    priors = FitPriors(tiny, shape_prior=prior)
     betas = torch.as_tensor(np.stack([means[1], means[0], means[1]]))  # 3 instances
-    nh = 2  # problems per instance in the task dict
-    tg = {"class_index": torch.tensor([0, 0, -1, -1, 1, 1]), "class_probs": None}
-    off = fitter._shape_offsets(betas, tg, nh)  # (3, 4, S)
+    cls = torch.tensor([0, -1, 1])
+    off = priors.shape_offsets(betas, cls, None, 2, 1.5)  # (3, 4, S)
     axes = prior.principal_axes(2)
     # instance 0: class 0 given; 1: unknown -> best fitting (its betas are class 0's mean)
     for i, c in ((0, 0), (1, 0), (2, 1)):
         torch.testing.assert_close(off[i], torch.cat([1.5 * axes[c], -1.5 * axes[c]]))
-    tg["class_probs"] = torch.tensor([[0.2, 0.8]] * 6, dtype=torch.float64)
-    off = fitter._shape_offsets(betas, tg, nh)
+    probs = torch.tensor([[0.2, 0.8]] * 3, dtype=torch.float64)
+    off = priors.shape_offsets(betas, cls, probs, 2, 1.5)  # the most probable class
     torch.testing.assert_close(off[0], torch.cat([1.5 * axes[1], -1.5 * axes[1]]))
-    none = BodyFitter(tiny, cfg)._shape_offsets(betas, tg, nh)  # N(0, I): the first betas
+    none = FitPriors(tiny).shape_offsets(betas, cls, None, 2, 1.5)  # N(0, I): the first betas
     torch.testing.assert_close(none[0, :2], 1.5 * torch.eye(s, dtype=torch.float64)[:2])
+    assert priors.shape_offsets(betas, cls, None, 0, 1.5).shape == (3, 0, s)
 
 
 def test_quality_records_the_distance_from_the_whole_class(tiny):

@@ -58,12 +58,12 @@ def test_pose_energy_is_l2_off_the_prior_and_mahalanobis_on_it(tiny):
     prior = GaussianPosePrior(mean, cov, [1, 3], num_joints=4, dtype=torch.float64)
     fitter = BodyFitter(tiny, FitConfig(), pose_prior=prior)
     body = torch.tensor(rng.normal(size=(5, 3, 3)) * 0.3)
-    terms = fitter._pose_energy(body)
+    terms = fitter.priors.pose_terms(body)
     np.testing.assert_allclose(terms["pose"], (body[:, 1] ** 2).sum(-1), rtol=1e-12)
     x = body[:, [0, 2]].reshape(5, 6).numpy() - mean
     ref = np.einsum("bi,ij,bj->b", x, np.linalg.inv(cov), x)
     np.testing.assert_allclose(terms["learned_pose"], ref, rtol=1e-9)
-    without = BodyFitter(tiny, FitConfig())._pose_energy(body)
+    without = BodyFitter(tiny, FitConfig()).priors.pose_terms(body)
     assert set(without) == {"pose"}
     np.testing.assert_allclose(without["pose"], (body**2).sum((1, 2)), rtol=1e-12)
 
@@ -76,10 +76,10 @@ def test_mixture_pose_energy_is_zero_at_the_best_component_and_has_exact_gradien
     fitter = BodyFitter(tiny, FitConfig(), pose_prior=prior)
     at_mean = torch.zeros(1, 3, 3, dtype=torch.float64)
     at_mean[0, :2] = torch.tensor(means[0]).reshape(2, 3)
-    assert float(fitter._pose_energy(at_mean)["learned_pose"][0]) == pytest.approx(0, abs=1e-9)
+    assert float(fitter.priors.pose_terms(at_mean)["learned_pose"][0]) == pytest.approx(0, abs=1e-9)
     body = torch.randn(3, 3, 3, dtype=torch.float64, requires_grad=True)
-    assert torch.autograd.gradcheck(lambda b: fitter._pose_energy(b)["learned_pose"], (body,))
-    assert (fitter._pose_energy(body.detach())["learned_pose"] >= -1e-9).all()
+    assert torch.autograd.gradcheck(lambda b: fitter.priors.pose_terms(b)["learned_pose"], (body,))
+    assert (fitter.priors.pose_terms(body.detach())["learned_pose"] >= -1e-9).all()
 
 
 def test_pose_priors_that_do_not_fit_the_model_are_refused(tiny):
@@ -361,7 +361,7 @@ def test_the_official_smal_pose_prior_file_is_rotated_into_the_model_frames(quad
     raw = load_pose_prior(path)  # native frames: differs for the built-in (body-frame) model
     assert not np.allclose(raw.means.numpy(), direct.means.numpy(), atol=1e-3)
     fitter = BodyFitter(quad, FitConfig(), pose_prior=from_file)
-    assert fitter._l2_joints.sum() == 0  # it covers every joint but the root
+    assert fitter.priors.l2_joints.sum() == 0  # it covers every joint but the root
     human = BodyModel(load_model("builtin_human"))
     with pytest.raises(ValueError, match="kinematic tree"):
         model_priors(human, pose_path=path)

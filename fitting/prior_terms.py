@@ -1,0 +1,176 @@
+"""The prior terms of a fit: class-selective shape prior, pose prior (L2 on the local
+rotations, or a learned Gaussian/mixture on the joints it covers) and joint limits.
+
+:class:`FitPriors` holds the priors of one model and evaluates them per problem; the fitter
+(:class:`fitting.fitter.BodyFitter`) weights and adds them to its objective. Pose arguments
+are (N,J-1,3) local axis-angle rotations of the non-root joints, radians, in the model's
+joint frames; betas (N,S) the model's shape coefficients.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+
+from bodymodels.model import BodyModel
+from fitting.objective import pose_l2
+
+__all__ = ["FitPriors"]
+
+
+class FitPriors:
+    """The priors of one body model.
+
+    Args:
+        model: the body model.
+        shape_prior: a class-selective prior (``priors.ClassShapePrior``) over the model's
+            betas, or None for a standard normal prior (betas ~ N(0, I)).
+        joint_limits: a ``priors.JointLimitPrior`` for the model's joints, or None.
+        pose_prior: a ``priors.PosePrior`` in the model's joint frames, or None. The joints it
+            covers are charged its energy instead of the L2 prior; it must leave the root out.
+            One of another dtype is copied (the caller's stays as it was).
+    """
+
+    def __init__(
+        self, model: BodyModel, shape_prior=None, joint_limits=None, pose_prior=None
+    ) -> None:
+        self.model = model
+        self.dtype = model.v_template.dtype
+        self.shape_prior = shape_prior
+        self.joint_limits = joint_limits
+        #: (J-1,) 1 for the joints the L2 prior charges (None: all of them).
+        self.l2_joints: torch.Tensor | None = None
+        self.pose_prior = None
+        self._pose_nll_floor = 0.0
+        if pose_prior is not None:
+            self._use_pose_prior(pose_prior)
+
+    def _use_pose_prior(self, prior) -> None:
+        """Check ``prior`` against the model; the L2 prior keeps only the joints it leaves."""
+        nj, where = self.model.num_joints, f"pose prior ({prior.provenance or 'no provenance'})"
+        if prior.num_model_joints is not None and prior.num_model_joints != nj:
+            raise ValueError(
+                f"{where} is for a model of {prior.num_model_joints} joints; "
+                f"{self.model.name!r} has {nj}"
+            )
+        if prior.model_name and prior.model_name != self.model.name:
+            raise ValueError(
+                f"{where} was built for model {prior.model_name!r}, not {self.model.name!r}"
+            )
+        if prior.model_kind and prior.model_kind != self.model.kind:
+            raise ValueError(
+                f"{where} is for the {prior.model_kind!r} kinematic tree; {self.model.name!r} "
+                f"is {self.model.kind!r}"
+            )
+        if 0 in prior.joints or max(prior.joints) >= nj:
+            raise ValueError(
+                f"{where} covers joints {prior.joints}: it must leave out the root (0), which "
+                f"the fitter keeps free, and stay below {nj}"
+            )
+        if prior.means.dtype != self.dtype:  # a converted copy; the caller's stays as it was
+            prior = copy.deepcopy(prior).to(dtype=self.dtype)
+        self.pose_prior = prior
+        self._pose_nll_floor = float(self.pose_prior.nll_const[0].min())
+        keep = torch.ones(nj - 1, dtype=self.dtype, device=self.model.v_template.device)
+        keep[torch.as_tensor(prior.joints) - 1] = 0.0
+        self.l2_joints = keep
+
+    def pose_terms(self, body_aa: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Pose prior terms of (B,J-1,3) local axis-angle (radians): ``pose``, the squared
+        norm over the joints no learned prior covers, and ``learned_pose``, twice the learned
+        prior's (max-mixture) negative log-likelihood above its minimum over components'
+        means — the squared Mahalanobis distance for one Gaussian (absent without one)."""
+        terms = {"pose": pose_l2(body_aa, self.l2_joints)}
+        if self.pose_prior is not None:
+            full = torch.cat([body_aa.new_zeros(body_aa.shape[0], 1, 3), body_aa], dim=1)
+            nll = self.pose_prior(full, energy="nll")
+            terms["learned_pose"] = 2.0 * (nll - self._pose_nll_floor)
+        return terms
+
+    def shape_energy(
+        self, betas: torch.Tensor, cls: torch.Tensor | None, probs: torch.Tensor | None
+    ) -> torch.Tensor:
+        """(N,) shape-prior energy of (N,S) betas: the class prior's of each row's class
+        ``cls`` (N,) long, or its mixture under ``probs`` (N,C); a row of unknown class (-1, or
+        no ``cls``: class 0) takes its best-fitting class; ``|betas|²`` without a prior."""
+        if self.shape_prior is None:
+            return (betas * betas).sum(-1)
+        if probs is not None:
+            return self.shape_prior(betas, probs=probs)
+        idx = cls if cls is not None else torch.zeros(betas.shape[0], dtype=torch.long)
+        known = idx >= 0
+        e = self.shape_prior(betas, classes=idx.clamp_min(0))
+        if (~known).any():  # unknown class: the best-fitting class (a soft, data-driven choice)
+            e_all = self.shape_prior.energy_all(betas)
+            e = torch.where(known, e, e_all.min(-1).values)
+        return e
+
+    def classes_of(
+        self, betas: torch.Tensor, cls: torch.Tensor | None, probs: torch.Tensor | None
+    ) -> torch.Tensor:
+        """(n,) the shape-prior class of each row: the given class, the most probable one with
+        class probabilities, else (unknown, -1, or none given) the best-fitting one."""
+        if probs is not None:
+            return probs.argmax(-1)
+        with torch.no_grad():
+            best = self.shape_prior.energy_all(betas).argmin(-1)
+        return best if cls is None else torch.where(cls >= 0, cls, best)
+
+    def moment_mahalanobis(
+        self, betas: torch.Tensor, cls: torch.Tensor | None, probs: torch.Tensor | None
+    ) -> torch.Tensor:
+        """(N,) float64 CPU :meth:`ClassShapePrior.moment_mahalanobis` of each row's class
+        (:meth:`classes_of`); NaN without a shape prior."""
+        if self.shape_prior is None:
+            return torch.full((betas.shape[0],), float("nan"), dtype=torch.float64)
+        idx = self.classes_of(betas, cls, probs)
+        return self.shape_prior.moment_mahalanobis(betas, idx).double().cpu()
+
+    def initial_betas(self, cls: torch.Tensor | None, n: int) -> torch.Tensor:
+        """(n,S) starting shapes: the class means of the rows' known classes, else zeros."""
+        betas = torch.zeros(n, self.model.num_betas, dtype=self.dtype)
+        if self.shape_prior is None or cls is None:
+            return betas
+        means = self.shape_prior.class_means().to(self.dtype)  # (C,S)
+        known = cls >= 0
+        betas[known] = means[cls[known]]
+        return betas
+
+    def shape_offsets(
+        self,
+        betas: torch.Tensor,
+        cls: torch.Tensor | None,
+        probs: torch.Tensor | None,
+        n_axes: int,
+        sigma: float,
+    ) -> torch.Tensor:
+        """(N,2A,S) shape restarts for rows with ``betas`` (N,S): ``±sigma`` along the ``A``
+        leading principal axes of each row's class prior (:meth:`classes_of`; the first
+        betas' axes without a prior), ``+`` steps first.
+
+        Args:
+            betas: (N,S) shapes the restarts are about (only their classes matter).
+            cls: (N,) long class of each row (-1 unknown) or None.
+            probs: (N,C) class probabilities or None.
+            n_axes: ``A`` (capped at ``S``; 0 gives no restarts).
+            sigma: step in prior standard deviations.
+        """
+        n_axes = min(n_axes, self.model.num_betas)
+        nb, s = betas.shape
+        if n_axes <= 0:
+            return betas.new_zeros(nb, 0, s)
+        if self.shape_prior is None:
+            axes = torch.eye(s, dtype=betas.dtype)[None, :n_axes].expand(nb, -1, -1)
+        else:
+            cls = self.classes_of(betas, cls, probs)
+            axes = self.shape_prior.principal_axes(n_axes).to(betas)[cls]  # (nb,A,S)
+        step = sigma * axes
+        return torch.cat([step, -step], dim=1)
+
+    def limit_energy(self, body_aa: torch.Tensor) -> torch.Tensor:
+        """(N,) joint-limit energy of (N,J-1,3) local axis-angle (0 without limits)."""
+        if self.joint_limits is None:
+            return torch.zeros(body_aa.shape[0], dtype=body_aa.dtype)
+        root = torch.zeros_like(body_aa[:, :1])
+        return self.joint_limits(torch.cat([root, body_aa], dim=1))
