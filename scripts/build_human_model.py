@@ -38,10 +38,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help="output .npz")
     ap.add_argument("--full-resolution", action="store_true",
                     help="keep Anny's full mesh (13,492 vertices) instead of decimating")
-    ap.add_argument("--seed", type=int, default=BuildConfig.seed)
-    ap.add_argument("--train-samples", type=int, default=BuildConfig.train_samples)
-    ap.add_argument("--components", type=int, default=BuildConfig.components)
-    ap.add_argument("--target-vertices", type=int, default=BuildConfig.target_vertices)
+    ap.add_argument("--seed", type=int, default=BuildConfig.seed,
+                    help="population seed (BuildConfig.seed)")
+    ap.add_argument("--train-samples", type=int, default=BuildConfig.train_samples,
+                    help="bodies for the shape space and regressors")
+    ap.add_argument("--components", type=int, default=BuildConfig.components,
+                    help="shape components kept")
+    ap.add_argument("--target-vertices", type=int, default=BuildConfig.target_vertices,
+                    help="vertices of the decimated mesh")
     ap.add_argument("--evaluate", type=Path, metavar="NPZ",
                     help="only evaluate a built file against Anny's forward pass")
     ap.add_argument("--evaluate-bodies", type=int, default=200)

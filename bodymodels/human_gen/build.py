@@ -135,11 +135,17 @@ class BuildConfig:
     """Options of one build (all part of the provenance)."""
 
     seed: int = 0
+    """Population seed: training bodies use it, validation ``seed + 1``, test ``seed + 2``."""
     train_samples: int = 4000
+    """Bodies drawn from Anny's prior for the shape space (PCA) and the regressors."""
     validation_samples: int = 500
+    """Bodies choosing each regressor's support radius."""
     test_samples: int = 1000
+    """Held-out bodies of the report's metrics."""
     components: int = 16
-    target_vertices: int | None = 6890  # None: Anny's full resolution
+    """Shape components (betas) kept."""
+    target_vertices: int | None = 6890
+    """Vertices of the decimated mesh (SMPL's count); None keeps Anny's full resolution."""
 
 
 def build(cfg: BuildConfig) -> tuple[dict[str, np.ndarray], dict]:
