@@ -160,6 +160,19 @@ class FitConfig:
     shape_hypothesis_sigma: float = field(
         default=1.5, metadata={"help": "step of those shape restarts, in prior standard deviations"}
     )
+    select_with_mask: bool = field(
+        default=True,
+        metadata={
+            "help": "choose among an instance's finished hypotheses and shape restarts by the "
+            "objective with its silhouette terms (instances with a mask): a torso turned the "
+            "wrong way fits the keypoints almost as well but not the mask. Synthetic people, "
+            "three case sets of 100: PA-MPJPE COCO-17 59.9 -> 56.2 mm, BODY-25 45.0 -> 43.7 mm "
+            "(lower on every set); quadrupeds unchanged (IoU 0.926 -> 0.928, PA-MPVPE 2.82 -> "
+            "2.85%, synthetic dogs' held-out PCK 0.72 -> 0.71, real dogs' 0.736 both). Adding "
+            "them to the choice among the yaw hypotheses as well gave mixed results (BODY-25 "
+            "worse, COCO-17 better)"
+        },
+    )
     silhouette_iterations: int = field(
         default=100, metadata={"help": "pose+shape+silhouette iterations (when a mask is given)"}
     )

@@ -14,7 +14,8 @@ Stages, for ``B`` independent instances fitted together:
    prior's principal axes, ``ClassSettings.shape_hypothesis_axes``).
 3. **Pose + shape** — robust keypoints, class-selective shape prior, pose prior (L2 on the
    local rotations, or a Gaussian/mixture from :mod:`priors` on the joints it covers) and
-   joint-limit priors, on every kept problem; the lowest final objective wins.
+   joint-limit priors, on every kept problem; the lowest final objective wins, counting the
+   silhouette terms for instances with a mask (``FitConfig.select_with_mask``).
 4. **Silhouette** — for instances with a mask: discrete tail/ear alternatives scored first
    (:mod:`fitting.parts`), then the same objective plus the negative soft IoU and the
    mask-outline distance (:func:`fitting.silhouette.outline_term`).
@@ -318,6 +319,24 @@ class BodyFitter:
             groups=inverse,
         )
 
+    def _rows_mask_energy(
+        self, st: FitState, tg: dict, grid: CropGrid, has_mask: torch.Tensor, per: int
+    ) -> torch.Tensor:
+        """(n,) weighted silhouette/outline energy of every problem whose instance has a mask
+        (0 elsewhere); ``per`` consecutive problems per instance, ``grid`` one crop grid per
+        instance with a mask (in instance order). No gradient."""
+        n = st.x.shape[0]
+        pos = torch.full((len(has_mask),), -1, dtype=torch.long)
+        pos[has_mask] = torch.arange(int(has_mask.sum()))
+        owner = pos[torch.arange(n) // per]
+        rows = torch.nonzero(owner >= 0).flatten()
+        out = torch.zeros(n, dtype=st.x.dtype)
+        with torch.no_grad():
+            body = self.model(st.betas[rows], st.rotations()[rows], st.transl()[rows])
+            vpx, depth = project_perspective(body.vertices, st.focal[rows], tg["principal"][rows])
+            out[rows] = self._mask_energy(vpx, depth, grid.index(owner[rows]))[0]
+        return out
+
     def _choose_part_moves(self, st: FitState, tg: dict, grid: CropGrid) -> None:
         """Try the discrete tail/ear alternatives of :mod:`fitting.parts`, part by part: each
         problem takes the move that lowers its full objective (silhouette included) the most,
@@ -526,6 +545,19 @@ class BodyFitter:
         iters += tr.iterations
 
         # --- finish the best hypotheses (and shape restarts); the lowest objective wins ----
+        has_mask = torch.tensor(
+            [obs.masks[int(i)] is not None and bool(np.any(obs.masks[int(i)])) for i in vidx],
+            dtype=torch.bool,
+        )
+        grid = None
+        if has_mask.any() and cfg.silhouette_iterations > 0:
+            sidx = torch.nonzero(has_mask).flatten()
+            grid = make_crop_grid(
+                obs.bbox[vidx[sidx]].to(dt),
+                [obs.masks[int(vidx[i])] for i in sidx],
+                cfg.silhouette_resolution,
+                dt,
+            )
         with torch.no_grad():
             e, _ = self._energy(st, tg, ones, priors=True)
         keep = max(1, min(self._class_cfg.keep_hypotheses, nh))
@@ -555,24 +587,14 @@ class BodyFitter:
         conv = tr.converged | (tr.iterations < n_pose)
         with torch.no_grad():
             e, _ = self._energy(st, tg, ones, priors=True)
+            if grid is not None and per > 1 and cfg.select_with_mask:
+                e = e + self._rows_mask_energy(st, tg, grid, has_mask, per)
         pick = torch.arange(nb) * per + e.reshape(nb, per).argmin(-1)
         st, iters, conv, best = st.index(pick), iters[pick], conv[pick], hyp[pick]
         tg = take_rows(tg, pick, nb * per)
 
         # --- silhouette ------------------------------------------------------------------
-        has_mask = torch.tensor(
-            [obs.masks[int(i)] is not None and bool(np.any(obs.masks[int(i)])) for i in vidx],
-            dtype=torch.bool,
-        )
-        grid = None
-        if has_mask.any() and cfg.silhouette_iterations > 0:
-            sidx = torch.nonzero(has_mask).flatten()
-            grid = make_crop_grid(
-                obs.bbox[vidx[sidx]].to(dt),
-                [obs.masks[int(vidx[i])] for i in sidx],
-                cfg.silhouette_resolution,
-                dt,
-            )
+        if grid is not None:
             sub = st.index(sidx)
             sub.reset_moments()
             stg = take_rows(tg, sidx, nb)

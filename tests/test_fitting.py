@@ -209,6 +209,36 @@ def test_shape_restart_offsets_follow_the_class_prior(tiny):
     assert priors.shape_offsets(betas, cls, None, 0, 1.5).shape == (3, 0, s)
 
 
+def test_mask_energy_of_problem_rows_follows_their_instance(tiny):
+    """The hypothesis choice with masks adds, to each problem, the silhouette terms against its
+    own instance's grid; problems of an instance without a mask get nothing."""
+    from fitting.silhouette import make_crop_grid
+    from fitting.state import FitState
+
+    syn = make_synthetic(tiny, "coco17", 3, seed=4, masks=True)
+    fitter = BodyFitter(tiny, FAST)
+    has_mask = torch.tensor([True, False, True])
+    grid = make_crop_grid(syn.obs.bbox[has_mask], [syn.obs.masks[0], syn.obs.masks[2]], 32,
+                          torch.float64)  # fmt: skip
+    per, n = 2, 6
+    rep = torch.arange(3).repeat_interleave(per)
+    gen = torch.Generator().manual_seed(0)
+    body = 0.2 * torch.randn(n, tiny.num_joints - 1, 3, generator=gen, dtype=torch.float64)
+    root = torch.linalg.matrix_exp(torch.zeros(n, 3, 3, dtype=torch.float64))
+    tz = syn.truth.transl[rep, 2].log()
+    st = FitState.pack(root, syn.truth.pose[rep, 0], body, syn.truth.betas[rep],
+                       syn.truth.transl[rep, :2], tz, syn.truth.focal[rep].log())  # fmt: skip
+    tg = {"principal": torch.full((n, 2), 128.0, dtype=torch.float64)}
+    e = fitter._rows_mask_energy(st, tg, grid, has_mask, per)
+    assert e.shape == (n,) and (e[2:4] == 0).all() and (e[[0, 1, 4, 5]] > 0).all()
+    for r, g in ((0, 0), (1, 0), (4, 1), (5, 1)):  # each row alone, against its own grid
+        out = tiny(st.betas[r : r + 1], st.rotations()[r : r + 1], st.transl()[r : r + 1])
+        vpx, depth = project_perspective(out.vertices, st.focal[r : r + 1], tg["principal"][:1])
+        ref = fitter._mask_energy(vpx, depth, grid.index(torch.tensor([g])))[0]
+        torch.testing.assert_close(e[r : r + 1], ref)
+    assert not torch.allclose(e[0], e[1])  # the rows differ in pose, so do their energies
+
+
 def test_quality_records_the_distance_from_the_whole_class(tiny):
     """shape_energy is the prior's term (nearest component of a mixture); shape_mahalanobis is
     the distance from the class's moment-matched Gaussian, equal to it for a single Gaussian."""
