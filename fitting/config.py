@@ -88,6 +88,13 @@ class ClassSettings:
             "the mesh, in [0,1); fitting.silhouette.outline_term) in the silhouette stage"
         },
     )
+    select_with_mask: bool = field(
+        default=False,
+        metadata={
+            "help": "choose among an instance's finished hypotheses and shape restarts by the "
+            "objective with its silhouette terms (instances with a mask)"
+        },
+    )
     shape_hypothesis_axes: int = field(
         default=0,
         metadata={
@@ -106,6 +113,7 @@ def _human_settings() -> ClassSettings:
         pose_prior=1e-2,
         outline=0.0,
         shape_hypothesis_axes=1,
+        select_with_mask=True,
     )
 
 
@@ -125,7 +133,9 @@ class FitConfig:
             "tail-end PCK@0.15 on 100 synthetic dogs 0.32 -> 0.66 (bench/bench_fit.py), 12 "
             "StanfordExtra dogs' held-out PCK 0.715 -> 0.736 (weights 1 and 10 did worse there); "
             "no shape restarts (2 axes lower PA-MPVPE by ~4% with keep_hypotheses=3, but the "
-            "pose+shape stage then fits 7 problems per image instead of 2)"
+            "pose+shape stage then fits 7 problems per image instead of 2); the 2 hypotheses "
+            "compared without the silhouette terms (with them PA-MPVPE rose on each of three "
+            "case sets, 2.82/2.81/3.16 -> 2.85/2.89/3.17%)"
         },
     )
     human: ClassSettings = field(
@@ -140,7 +150,11 @@ class FitConfig:
             "3, and one more real COCO person rejected); shape restarts along the leading axis: "
             "a wrong body size makes limbs lean in depth to match their 2D lengths, PA-MPJPE "
             "63.1 -> 60.3 mm (COCO-17), 43.2 -> 40.5 mm (BODY-25) for 3 problems per image "
-            "instead of 1 (2 axes, 5 problems: the same errors)"
+            "instead of 1 (2 axes, 5 problems: the same errors); the finished problems "
+            "compared with their silhouette terms: a torso turned the wrong way fits the "
+            "keypoints almost as well but not the mask, PA-MPJPE over three case sets of 100 "
+            "COCO-17 59.9 -> 56.2 mm, BODY-25 45.0 -> 43.7 mm, lower on every set (also "
+            "comparing the yaw hypotheses so: mixed, BODY-25 worse and COCO-17 better)"
         },
     )
     subkeypoint_setting: int = field(
@@ -159,19 +173,6 @@ class FitConfig:
     )
     shape_hypothesis_sigma: float = field(
         default=1.5, metadata={"help": "step of those shape restarts, in prior standard deviations"}
-    )
-    select_with_mask: bool = field(
-        default=True,
-        metadata={
-            "help": "choose among an instance's finished hypotheses and shape restarts by the "
-            "objective with its silhouette terms (instances with a mask): a torso turned the "
-            "wrong way fits the keypoints almost as well but not the mask. Synthetic people, "
-            "three case sets of 100: PA-MPJPE COCO-17 59.9 -> 56.2 mm, BODY-25 45.0 -> 43.7 mm "
-            "(lower on every set); quadrupeds unchanged (IoU 0.926 -> 0.928, PA-MPVPE 2.82 -> "
-            "2.85%, synthetic dogs' held-out PCK 0.72 -> 0.71, real dogs' 0.736 both). Adding "
-            "them to the choice among the yaw hypotheses as well gave mixed results (BODY-25 "
-            "worse, COCO-17 better)"
-        },
     )
     silhouette_iterations: int = field(
         default=100, metadata={"help": "pose+shape+silhouette iterations (when a mask is given)"}

@@ -15,7 +15,7 @@ Stages, for ``B`` independent instances fitted together:
 3. **Pose + shape** — robust keypoints, class-selective shape prior, pose prior (L2 on the
    local rotations, or a Gaussian/mixture from :mod:`priors` on the joints it covers) and
    joint-limit priors, on every kept problem; the lowest final objective wins, counting the
-   silhouette terms for instances with a mask (``FitConfig.select_with_mask``).
+   silhouette terms for instances with a mask (``ClassSettings.select_with_mask``: humans).
 4. **Silhouette** — for instances with a mask: discrete tail/ear alternatives scored first
    (:mod:`fitting.parts`), then the same objective plus the negative soft IoU and the
    mask-outline distance (:func:`fitting.silhouette.outline_term`).
@@ -587,7 +587,7 @@ class BodyFitter:
         conv = tr.converged | (tr.iterations < n_pose)
         with torch.no_grad():
             e, _ = self._energy(st, tg, ones, priors=True)
-            if grid is not None and per > 1 and cfg.select_with_mask:
+            if grid is not None and per > 1 and self._class_cfg.select_with_mask:
                 e = e + self._rows_mask_energy(st, tg, grid, has_mask, per)
         pick = torch.arange(nb) * per + e.reshape(nb, per).argmin(-1)
         st, iters, conv, best = st.index(pick), iters[pick], conv[pick], hyp[pick]
