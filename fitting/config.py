@@ -91,8 +91,9 @@ class ClassSettings:
     select_with_mask: bool = field(
         default=False,
         metadata={
-            "help": "choose among an instance's finished hypotheses and shape restarts by the "
-            "objective with its silhouette terms (instances with a mask)"
+            "help": "instances with a mask: the finished hypothesis or shape restart that is "
+            "lowest counting its silhouette terms also goes through the silhouette stage, "
+            "beside the one lowest without them, and the lower full objective of the two wins"
         },
     )
     shape_hypothesis_axes: int = field(
@@ -150,11 +151,13 @@ class FitConfig:
             "3, and one more real COCO person rejected); shape restarts along the leading axis: "
             "a wrong body size makes limbs lean in depth to match their 2D lengths, PA-MPJPE "
             "63.1 -> 60.3 mm (COCO-17), 43.2 -> 40.5 mm (BODY-25) for 3 problems per image "
-            "instead of 1 (2 axes, 5 problems: the same errors); the finished problems "
-            "compared with their silhouette terms: a torso turned the wrong way fits the "
-            "keypoints almost as well but not the mask, PA-MPJPE over three case sets of 100 "
-            "COCO-17 59.9 -> 56.2 mm, BODY-25 45.0 -> 43.7 mm, lower on every set (also "
-            "comparing the yaw hypotheses so: mixed, BODY-25 worse and COCO-17 better)"
+            "instead of 1 (2 axes, 5 problems: the same errors); select_with_mask: a torso "
+            "turned the wrong way fits the keypoints almost as well but not the mask, PA-MPJPE "
+            "over three case sets of 100 COCO-17 59.9 -> 56.8 mm, BODY-25 45.0 -> 43.6 mm, for "
+            "~50% more silhouette-stage time (choosing by the silhouette terms before the stage, "
+            "one problem: 56.2 / 43.7 mm, but one of 12 real COCO people then ended at a "
+            "keypoint error of 0.070 instead of 0.045 of its box; comparing the yaw hypotheses "
+            "so too: mixed)"
         },
     )
     subkeypoint_setting: int = field(

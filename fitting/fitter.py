@@ -14,8 +14,9 @@ Stages, for ``B`` independent instances fitted together:
    prior's principal axes, ``ClassSettings.shape_hypothesis_axes``).
 3. **Pose + shape** — robust keypoints, class-selective shape prior, pose prior (L2 on the
    local rotations, or a Gaussian/mixture from :mod:`priors` on the joints it covers) and
-   joint-limit priors, on every kept problem; the lowest final objective wins, counting the
-   silhouette terms for instances with a mask (``ClassSettings.select_with_mask``: humans).
+   joint-limit priors, on every kept problem; the lowest final objective wins. With a mask
+   (``ClassSettings.select_with_mask``: humans) the problem that is lowest counting its
+   silhouette terms goes on as well, and after stage 4 the lower full objective of the two.
 4. **Silhouette** — for instances with a mask: discrete tail/ear alternatives scored first
    (:mod:`fitting.parts`), then the same objective plus the negative soft IoU and the
    mask-outline distance (:func:`fitting.silhouette.outline_term`).
@@ -587,22 +588,32 @@ class BodyFitter:
         conv = tr.converged | (tr.iterations < n_pose)
         with torch.no_grad():
             e, _ = self._energy(st, tg, ones, priors=True)
-            if grid is not None and per > 1 and self._class_cfg.select_with_mask:
-                e = e + self._rows_mask_energy(st, tg, grid, has_mask, per)
-        pick = torch.arange(nb) * per + e.reshape(nb, per).argmin(-1)
+        e = e.reshape(nb, per)
+        first = second = e.argmin(-1)
+        if grid is not None and per > 1 and self._class_cfg.select_with_mask:
+            # the problem that is best counting its silhouette terms is finished too
+            mask_e = self._rows_mask_energy(st, tg, grid, has_mask, per).reshape(nb, per)
+            second = (e + mask_e).argmin(-1)
+        alt = torch.nonzero(second != first).flatten()  # instances finishing two problems
+        n_alt = len(alt)
+        pick = torch.cat([torch.arange(nb) * per + first, alt * per + second[alt]])
         st, iters, conv, best = st.index(pick), iters[pick], conv[pick], hyp[pick]
         tg = take_rows(tg, pick, nb * per)
 
         # --- silhouette ------------------------------------------------------------------
         if grid is not None:
-            sub = st.index(sidx)
+            pos = torch.full((nb,), -1, dtype=torch.long)
+            pos[sidx] = torch.arange(len(sidx))
+            rows = torch.cat([sidx, nb + torch.arange(n_alt)])
+            rgrid = grid.index(torch.cat([torch.arange(len(sidx)), pos[alt]]))
+            sub = st.index(rows)
             sub.reset_moments()
-            stg = take_rows(tg, sidx, nb)
+            stg = take_rows(tg, rows, nb + n_alt)
             names_sil = _POSE_VARS
             if cfg.optimise_focal:
                 names_sil = names_sil + ("log_f",)
             if cfg.part_hypotheses and self._parts:
-                self._choose_part_moves(sub, stg, grid)
+                self._choose_part_moves(sub, stg, rgrid)
             tr = self._optimise(
                 sub,
                 stg,
@@ -611,11 +622,30 @@ class BodyFitter:
                 cfg.silhouette_iterations,
                 ones,
                 priors=True,
-                grid=grid,
+                grid=rgrid,
             )
-            st.assign(sidx, sub)
-            iters[sidx] += tr.iterations
-            conv[sidx] &= tr.converged | (tr.iterations < cfg.silhouette_iterations)
+            st.assign(rows, sub)
+            iters[rows] += tr.iterations
+            conv[rows] &= tr.converged | (tr.iterations < cfg.silhouette_iterations)
+            if n_alt:  # the lower final objective, silhouette terms included, of the two
+                both = torch.cat([alt, nb + torch.arange(n_alt)])
+                with torch.no_grad():
+                    e2, _ = self._energy(
+                        st.index(both),
+                        take_rows(tg, both, nb + n_alt),
+                        ones,
+                        priors=True,
+                        grid=grid.index(pos[alt].repeat(2)),
+                    )
+                won = torch.nonzero(e2[n_alt:] < e2[:n_alt]).flatten()
+                if len(won):
+                    dst, src = alt[won], nb + won
+                    st.assign(dst, st.index(src))
+                    iters[dst], conv[dst], best[dst] = iters[src], conv[src], best[src]
+        if n_alt:
+            keep = torch.arange(nb)
+            st, iters, conv, best = st.index(keep), iters[keep], conv[keep], best[keep]
+            tg = take_rows(tg, keep, nb + n_alt)
 
         # --- sequences: one shape each, temporal smoothness --------------------------------
         if obs.sequence_ids is not None and cfg.sequence_iterations > 0:

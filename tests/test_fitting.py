@@ -239,6 +239,41 @@ def test_mask_energy_of_problem_rows_follows_their_instance(tiny):
     assert not torch.allclose(e[0], e[1])  # the rows differ in pose, so do their energies
 
 
+def _full_objective(fitter, obs, out, resolution):
+    """(B,) the fitter's final objective, silhouette terms included, of fitted parameters."""
+    from fitting.silhouette import make_crop_grid
+    from fitting.state import FitState
+
+    p, b = out.params, obs.batch_size
+    st = FitState.pack(torch.eye(3, dtype=torch.float64).expand(b, 3, 3), p.pose[:, 0],
+                       p.pose[:, 1:], p.betas, p.transl[:, :2], p.transl[:, 2].log(),
+                       p.focal.log())  # fmt: skip
+    hw = obs.image_size.double()
+    tg = {"layout": obs.layout, "keypoints": obs.keypoints, "confidence": obs.confidence,
+          "principal": torch.stack([hw[:, 1], hw[:, 0]], -1) / 2,
+          "scale": obs.bbox[:, 2:].max(-1).values, "class_index": None, "class_probs": None}
+    grid = make_crop_grid(obs.bbox, obs.masks, resolution, torch.float64)  # fmt: skip
+    ones = torch.ones_like(obs.confidence)
+    with torch.no_grad():
+        return fitter._energy(st, tg, ones, priors=True, grid=grid)[0]
+
+
+def test_finishing_the_mask_best_problem_too_never_ends_higher(tiny):
+    """With select_with_mask the problem that is best counting its silhouette terms goes
+    through the silhouette stage beside the keypoint-best one (same trajectory, problems are
+    independent) and the lower full objective wins: it can only end lower."""
+    syn = make_synthetic(tiny, "coco17", 6, seed=11, masks=True)
+    res = []
+    for on in (False, True):
+        cfg = dataclasses.replace(FAST, human=dataclasses.replace(FAST.human, select_with_mask=on))
+        fitter = BodyFitter(tiny, cfg)
+        out = fitter.fit(syn.obs)
+        res.append(_full_objective(fitter, syn.obs, out, cfg.silhouette_resolution))
+    off, on = res
+    assert (on <= off + 1e-9).all()
+    assert (on < off - 1e-6).any()  # and the second problem does win somewhere
+
+
 def test_quality_records_the_distance_from_the_whole_class(tiny):
     """shape_energy is the prior's term (nearest component of a mixture); shape_mahalanobis is
     the distance from the class's moment-matched Gaussian, equal to it for a single Gaussian."""
