@@ -321,15 +321,13 @@ class BodyFitter:
         )
 
     def _rows_mask_energy(
-        self, st: FitState, tg: dict, grid: CropGrid, has_mask: torch.Tensor, per: int
+        self, st: FitState, tg: dict, grid: CropGrid, grid_of: torch.Tensor, per: int
     ) -> torch.Tensor:
         """(n,) weighted silhouette/outline energy of every problem whose instance has a mask
-        (0 elsewhere); ``per`` consecutive problems per instance, ``grid`` one crop grid per
-        instance with a mask (in instance order). No gradient."""
+        (0 elsewhere); ``per`` consecutive problems per instance, ``grid_of`` (instances,) the
+        row of ``grid`` of each instance (-1: no mask). No gradient."""
         n = st.x.shape[0]
-        pos = torch.full((len(has_mask),), -1, dtype=torch.long)
-        pos[has_mask] = torch.arange(int(has_mask.sum()))
-        owner = pos[torch.arange(n) // per]
+        owner = grid_of[torch.arange(n) // per]
         rows = torch.nonzero(owner >= 0).flatten()
         out = torch.zeros(n, dtype=st.x.dtype)
         with torch.no_grad():
@@ -559,6 +557,8 @@ class BodyFitter:
                 cfg.silhouette_resolution,
                 dt,
             )
+            grid_of = torch.full((nb,), -1, dtype=torch.long)  # each instance's grid row
+            grid_of[sidx] = torch.arange(len(sidx))
         with torch.no_grad():
             e, _ = self._energy(st, tg, ones, priors=True)
         keep = max(1, min(self._class_cfg.keep_hypotheses, nh))
@@ -592,7 +592,7 @@ class BodyFitter:
         first = second = e.argmin(-1)
         if grid is not None and per > 1 and self._class_cfg.select_with_mask:
             # the problem that is best counting its silhouette terms is finished too
-            mask_e = self._rows_mask_energy(st, tg, grid, has_mask, per).reshape(nb, per)
+            mask_e = self._rows_mask_energy(st, tg, grid, grid_of, per).reshape(nb, per)
             second = (e + mask_e).argmin(-1)
         alt = torch.nonzero(second != first).flatten()  # instances finishing two problems
         n_alt = len(alt)
@@ -602,10 +602,8 @@ class BodyFitter:
 
         # --- silhouette ------------------------------------------------------------------
         if grid is not None:
-            pos = torch.full((nb,), -1, dtype=torch.long)
-            pos[sidx] = torch.arange(len(sidx))
             rows = torch.cat([sidx, nb + torch.arange(n_alt)])
-            rgrid = grid.index(torch.cat([torch.arange(len(sidx)), pos[alt]]))
+            rgrid = grid.index(torch.cat([torch.arange(len(sidx)), grid_of[alt]]))
             sub = st.index(rows)
             sub.reset_moments()
             stg = take_rows(tg, rows, nb + n_alt)
@@ -635,7 +633,7 @@ class BodyFitter:
                         take_rows(tg, both, nb + n_alt),
                         ones,
                         priors=True,
-                        grid=grid.index(pos[alt].repeat(2)),
+                        grid=grid.index(grid_of[alt].repeat(2)),
                     )
                 won = torch.nonzero(e2[n_alt:] < e2[:n_alt]).flatten()
                 if len(won):

@@ -53,7 +53,6 @@ def main(argv: list[str] | None = None) -> int:
                     help="only render docs/human_*.png from --out")
     ap.add_argument("--json", action="store_true", help="print the report as one JSON line")
     args = ap.parse_args(argv)  # fmt: skip
-    os.environ.setdefault("ANNY_CACHE_DIR", "/tmp/anny_cache")
     import torch
 
     torch.set_num_threads(min(2, os.cpu_count() or 1))  # the committed file's setting

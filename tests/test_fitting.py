@@ -229,7 +229,7 @@ def test_mask_energy_of_problem_rows_follows_their_instance(tiny):
     st = FitState.pack(root, syn.truth.pose[rep, 0], body, syn.truth.betas[rep],
                        syn.truth.transl[rep, :2], tz, syn.truth.focal[rep].log())  # fmt: skip
     tg = {"principal": torch.full((n, 2), 128.0, dtype=torch.float64)}
-    e = fitter._rows_mask_energy(st, tg, grid, has_mask, per)
+    e = fitter._rows_mask_energy(st, tg, grid, torch.tensor([0, -1, 1]), per)
     assert e.shape == (n,) and (e[2:4] == 0).all() and (e[[0, 1, 4, 5]] > 0).all()
     for r, g in ((0, 0), (1, 0), (4, 1), (5, 1)):  # each row alone, against its own grid
         out = tiny(st.betas[r : r + 1], st.rotations()[r : r + 1], st.transl()[r : r + 1])
