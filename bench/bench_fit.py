@@ -41,6 +41,14 @@ def forward_axis(pose_root: torch.Tensor) -> torch.Tensor:
     return axis_angle_to_matrix(pose_root)[..., :, 2]
 
 
+def _error(model, body, syn, length: torch.Tensor) -> list[float]:
+    """Per case: PA-MPVPE as a fraction of the (B,) body ``length`` (quadrupeds), else PA-MPJPE
+    over the 22 body joints in mm, of a fitted ``body`` (model output) against ``syn``'s truth."""
+    if model.body_class == "quadruped":
+        return (pa_mpvpe(body.vertices.double(), syn.vertices) / length).tolist()
+    return (pa_mpjpe(body.joints[:, :22].double(), syn.joints[:, :22]) * 1000).tolist()
+
+
 def recovery(
     spec: str,
     layout: str,
@@ -51,7 +59,7 @@ def recovery(
     seed: int = 0,
     truth_start: bool = False,
 ):
-    """Synthetic recovery of ``cases`` random bodies. With ``truth_start`` (humans) every case
+    """Synthetic recovery of ``cases`` random bodies. With ``truth_start`` every case
     is also fitted from its true parameters (no hypotheses, true translation): the error that
     fit ends at, how often its objective is the lower one, and the error of taking, per case,
     whichever of the two fits has the lower objective (what a perfect search of this objective
@@ -92,23 +100,19 @@ def recovery(
             rest = model(syn.truth.betas.float())
         ious += [q.iou for q in out.quality]
         kp_err += [q.kp_err_px for q in out.quality]
-        if model.body_class == "quadruped":
-            length = (rest.vertices[..., 2].amax(1) - rest.vertices[..., 2].amin(1)).double()
-            pa += (pa_mpvpe(fit.vertices.double(), syn.vertices) / length).tolist()
-        else:
-            pa += (pa_mpjpe(fit.joints[:, :22].double(), syn.joints[:, :22]) * 1000).tolist()
+        length = (rest.vertices[..., 2].amax(1) - rest.vertices[..., 2].amin(1)).double()
+        pa += _error(model, fit, syn, length)
+        if model.body_class != "quadruped":
             pa14 += (
                 pa_mpjpe(fit.joints[:, LSP_LIKE].double(), syn.joints[:, LSP_LIKE]) * 1000
             ).tolist()
-            if truth_start:
-                ref = from_truth.fit(syn.obs, init=syn.truth, keep_translation=True)
-                with torch.no_grad():
-                    p = ref.params
-                    j = model(p.betas.float(), p.pose.float(), p.transl.float()).joints
-                pa_truth += (pa_mpjpe(j[:, :22].double(), syn.joints[:, :22]) * 1000).tolist()
-                truth_lower += [
-                    r.loss < q.loss for r, q in zip(ref.quality, out.quality, strict=True)
-                ]
+        if truth_start:
+            ref = from_truth.fit(syn.obs, init=syn.truth, keep_translation=True)
+            with torch.no_grad():
+                p = ref.params
+                body = model(p.betas.float(), p.pose.float(), p.transl.float())
+            pa_truth += _error(model, body, syn, length)
+            truth_lower += [r.loss < q.loss for r, q in zip(ref.quality, out.quality, strict=True)]
         cos = (
             forward_axis(out.params.pose[:, 0].double()) * forward_axis(syn.truth.pose[:, 0])
         ).sum(-1)
@@ -131,10 +135,10 @@ def recovery(
     if pa_truth:
         best = np.where(truth_lower, pa_truth, pa_arr)
         lines.append(
-            f"  started at the truth: PA-MPJPE mean {np.mean(pa_truth):.1f} median "
-            f"{np.median(pa_truth):.1f} mm, lower objective than the default fit in "
+            f"  started at the truth: {metric} mean {np.mean(pa_truth):.4g} median "
+            f"{np.median(pa_truth):.4g} {unit}, lower objective than the default fit in "
             f"{np.mean(truth_lower) * 100:.0f}% of cases; the lower-objective fit of the two: "
-            f"mean {best.mean():.1f} median {np.median(best):.1f} mm"
+            f"mean {best.mean():.4g} median {np.median(best):.4g} {unit}"
         )
 
 
@@ -305,7 +309,7 @@ def main() -> None:
     ap.add_argument(
         "--truth-start",
         action="store_true",
-        help="humans: also fit every case from its true parameters (the objective's floor)",
+        help="also fit every case from its true parameters (the objective's floor)",
     )
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
