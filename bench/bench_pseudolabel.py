@@ -39,11 +39,16 @@ SAMPLES = {
     "coco (people)": SHARED / "mmpose_samples" / "coco" / "test_coco.json",
     "mpii (people)": SHARED / "mmpose_samples" / "mpii" / "test_mpii.json",
 }
-QUICK_FIT = FitConfig(yaw_hypotheses=4, select_iterations=10, silhouette_iterations=20,
-                      mimic_iterations=0,
-                      human=ClassSettings(rigid_iterations=20, keep_hypotheses=1,
-                                          pose_iterations=40, pose_prior=1e-2),
-                      quadruped=ClassSettings(rigid_iterations=20, pose_iterations=40))
+QUICK_FIT = FitConfig(
+    yaw_hypotheses=4,
+    select_iterations=10,
+    silhouette_iterations=20,
+    mimic_iterations=0,
+    human=ClassSettings(
+        rigid_iterations=20, keep_hypotheses=1, pose_iterations=40, pose_prior=1e-2
+    ),
+    quadruped=ClassSettings(rigid_iterations=20, pose_iterations=40),
+)
 
 
 def repeated_stanford(path: Path, repeat: int, tmp: Path) -> Path:
@@ -79,30 +84,39 @@ def main() -> int:
         return 1
     fit = QUICK_FIT if args.quick else FitConfig()
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    lines = [f"# {datetime.now(UTC).isoformat(timespec='seconds')}  torch {torch.__version__}  "
-             f"cpus {os.cpu_count()}  load(1 min) {load:.2f}  {platform.processor()}  "
-             f"schedule {'quick' if args.quick else 'default FitConfig'}  "
-             f"batch {args.batch_size}"]
+    lines = [
+        f"# {datetime.now(UTC).isoformat(timespec='seconds')}  torch {torch.__version__}  "
+        f"cpus {os.cpu_count()}  load(1 min) {load:.2f}  {platform.processor()}  "
+        f"schedule {'quick' if args.quick else 'default FitConfig'}  "
+        f"batch {args.batch_size}"
+    ]
     with tempfile.TemporaryDirectory() as td:
         tmp = Path(td)
         if not args.skip_throughput:
             ann = repeated_stanford(SE, args.repeat, tmp)
             n = 12 * args.repeat
-            lines.append(f"throughput, StanfordExtra sample x{args.repeat} = {n} dogs, "
-                         "local engine (wall clock incl. model load / worker start):")
+            lines.append(
+                f"throughput, StanfordExtra sample x{args.repeat} = {n} dogs, "
+                "local engine (wall clock incl. model load / worker start):"
+            )
             lines.append("workers  masks      seconds   images/s  accepted")
             for w in (int(x) for x in args.workers.split(",")):
                 for masks in (False, True):
-                    cfg = PseudoLabelConfig(fit=fit, workers=w, use_masks=masks,
-                                            batch_size=args.batch_size,
-                                            threads=1 if w == 1 else 0)
+                    cfg = PseudoLabelConfig(
+                        fit=fit,
+                        workers=w,
+                        use_masks=masks,
+                        batch_size=args.batch_size,
+                        threads=1 if w == 1 else 0,
+                    )
                     out = tmp / f"tp_w{w}_m{int(masks)}"
                     t0 = time.perf_counter()
-                    s = pseudo_label(ann, out, tmp / "images", cfg, progress=False,
-                                     report=False)
+                    s = pseudo_label(ann, out, tmp / "images", cfg, progress=False, report=False)
                     dt = time.perf_counter() - t0
-                    lines.append(f"{w:7d}  {'silhouette' if masks else 'keypoints':10s} "
-                                 f"{dt:8.1f} {s.fitted / dt:10.3f}  {s.accepted}/{s.instances}")
+                    lines.append(
+                        f"{w:7d}  {'silhouette' if masks else 'keypoints':10s} "
+                        f"{dt:8.1f} {s.fitted / dt:10.3f}  {s.accepted}/{s.instances}"
+                    )
                     print(lines[-1], flush=True)
         lines.append("acceptance with the default thresholds (use_masks on):")
         for name, path in SAMPLES.items():
@@ -113,9 +127,11 @@ def main() -> int:
             s = pseudo_label(path, tmp / name.split()[0], None, cfg, progress=False)
             rep = s.report or {}
             total = s.accepted + s.rejected + s.failed
-            lines.append(f"  {name:22s} {s.accepted}/{total} accepted "
-                         f"({s.accepted / max(1, total):.0%}); rejections by test "
-                         f"{rep.get('rejections_by_test')}")
+            lines.append(
+                f"  {name:22s} {s.accepted}/{total} accepted "
+                f"({s.accepted / max(1, total):.0%}); rejections by test "
+                f"{rep.get('rejections_by_test')}"
+            )
             print(lines[-1], flush=True)
     text = "\n".join(lines) + "\n"
     print(text)

@@ -80,8 +80,10 @@ def view_creature(
         px = focal * vc[:, :2] / vc[:, 2:3] + image_px / 2.0
         out_px.append(px)
         out_z.append(vc[:, 2])
-    return (torch.tensor(np.stack(out_px), dtype=torch.float32),
-            torch.tensor(np.stack(out_z), dtype=torch.float32))
+    return (
+        torch.tensor(np.stack(out_px), dtype=torch.float32),
+        torch.tensor(np.stack(out_z), dtype=torch.float32),
+    )
 
 
 def _time(fn, repeats: int) -> tuple[float, float]:
@@ -151,8 +153,10 @@ def _run(args: argparse.Namespace, threads: int) -> list[str]:
                 band = ((soft > 0) & (soft < 1)).sum().item() / batch
                 iou = float(1 - silhouette_iou_loss(soft, target_mask).mean())
                 cells = " ".join(f"{w:>7.1f} ({c:>5.1f})" for w, c in (t_f, t_fb, t_h))
-                line = (f"{threads:>3} {len(faces_np):>6} {len(verts):>6} {size:>4} {batch:>2} "
-                        f"{cells} {band:>11.0f} {iou:>14.4f}")
+                line = (
+                    f"{threads:>3} {len(faces_np):>6} {len(verts):>6} {size:>4} {batch:>2} "
+                    f"{cells} {band:>11.0f} {iou:>14.4f}"
+                )
                 print(line, flush=True)
                 lines.append(line)
     return lines

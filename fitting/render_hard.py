@@ -150,8 +150,7 @@ def _box_pairs(
         else:
             nxi = nx.index_select(0, item)
             iy = torch.div(k, nxi, rounding_mode="floor")
-            yield (item, x0.index_select(0, item) + (k - iy * nxi),
-                   y0.index_select(0, item) + iy)
+            yield (item, x0.index_select(0, item) + (k - iy * nxi), y0.index_select(0, item) + iy)
         start = end
 
 
@@ -222,8 +221,9 @@ def _row_spans(
             hi = torch.where(hit, torch.maximum(hi, xb), hi)
         ok = hi >= lo
         slack = 1e-6 * (1.0 + hi.abs())
-        c0, c1 = _pixel_ranges(torch.where(ok, lo - slack, 0.0),
-                               torch.where(ok, hi + slack, -1.0), w)
+        c0, c1 = _pixel_ranges(
+            torch.where(ok, lo - slack, 0.0), torch.where(ok, hi + slack, -1.0), w
+        )
         yield item, iy, c0, torch.where(ok, c1, c0 - 1)
 
 

@@ -113,8 +113,9 @@ def build_edge_topology(faces: torch.Tensor) -> EdgeTopology:
     key = lo * n_verts + hi
     key_sorted, order = torch.sort(key, stable=True)
     lo, hi, c, fid, direction = lo[order], hi[order], c[order], fid[order], direction[order]
-    _, inverse, counts = torch.unique_consecutive(key_sorted, return_inverse=True,
-                                                  return_counts=True)
+    _, inverse, counts = torch.unique_consecutive(
+        key_sorted, return_inverse=True, return_counts=True
+    )
     count_of = counts[inverse]
     first = torch.ones_like(key_sorted, dtype=torch.bool)
     first[1:] = key_sorted[1:] != key_sorted[:-1]
@@ -124,11 +125,16 @@ def build_edge_topology(faces: torch.Tensor) -> EdgeTopology:
     ev = torch.cat([torch.stack([lo[idx2], hi[idx2]], 1), torch.stack([lo[single], hi[single]], 1)])
     none = torch.full((single.numel(),), -1, dtype=torch.int64)
     opp = torch.cat([torch.stack([c[idx2], c[idx2 + 1]], 1), torch.stack([c[single], none], 1)])
-    ef = torch.cat([torch.stack([fid[idx2], fid[idx2 + 1]], 1),
-                    torch.stack([fid[single], none], 1)])
+    ef = torch.cat(
+        [torch.stack([fid[idx2], fid[idx2 + 1]], 1), torch.stack([fid[single], none], 1)]
+    )
     zero = torch.zeros_like(none)
-    edir = torch.cat([torch.stack([direction[idx2], direction[idx2 + 1]], 1),
-                      torch.stack([direction[single], zero], 1)])
+    edir = torch.cat(
+        [
+            torch.stack([direction[idx2], direction[idx2 + 1]], 1),
+            torch.stack([direction[single], zero], 1),
+        ]
+    )
     return EdgeTopology(ev.contiguous(), opp.contiguous(), ef.contiguous(), edir.contiguous())
 
 
@@ -139,8 +145,9 @@ _TOPOLOGY_CACHE_SIZE = 8
 def _topology_to(topo: EdgeTopology, device: torch.device) -> EdgeTopology:
     if topo.edge_verts.device == device:
         return topo
-    return EdgeTopology(*(t.to(device) for t in (topo.edge_verts, topo.opposite,
-                                                 topo.edge_faces, topo.edge_dir)))
+    return EdgeTopology(
+        *(t.to(device) for t in (topo.edge_verts, topo.opposite, topo.edge_faces, topo.edge_dir))
+    )
 
 
 def _cached_topology(faces: torch.Tensor) -> EdgeTopology:
@@ -165,8 +172,14 @@ def _cross(ux: torch.Tensor, uy: torch.Tensor, vx: torch.Tensor, vy: torch.Tenso
 
 
 def _clip_params(
-    ax: torch.Tensor, ay: torch.Tensor, dx: torch.Tensor, dy: torch.Tensor,
-    xmin: float, xmax: float, ymin: float, ymax: float,
+    ax: torch.Tensor,
+    ay: torch.Tensor,
+    dx: torch.Tensor,
+    dy: torch.Tensor,
+    xmin: float,
+    xmax: float,
+    ymin: float,
+    ymax: float,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Liang-Barsky: parameter range [t0, t1] of ``a + t d``, t in [0, 1], inside the rectangle."""
     t0 = torch.zeros_like(ax)
@@ -242,8 +255,9 @@ def _winding_coverage(
         col = torch.ceil(xc - 0.5).clamp(0, w).long()  # centres left of the crossing: [0, col)
         row_base = (bi.index_select(0, k) * h + iy) * row_w
         s = wt.index_select(0, k)
-        acc.index_put_((torch.cat([row_base, row_base + col]),), torch.cat([s, -s]),
-                       accumulate=True)
+        acc.index_put_(
+            (torch.cat([row_base, row_base + col]),), torch.cat([s, -s]), accumulate=True
+        )
     wind = torch.cumsum(acc.reshape(bsz, h, row_w), dim=-1)[..., :w]
     return wind != 0
 
@@ -303,7 +317,8 @@ def _outline_segments(
     t0, t1 = _clip_params(ax, ay, ddx, ddy, -radius, w + radius, -radius, h + radius)
     keep = torch.nonzero(t1 > t0).squeeze(1)
     bi, ei, ax, ay, ddx, ddy, t0, t1, side = (
-        x.index_select(0, keep) for x in (bi, ei, ax, ay, ddx, ddy, t0, t1, side))
+        x.index_select(0, keep) for x in (bi, ei, ax, ay, ddx, ddy, t0, t1, side)
+    )
     length = torch.sqrt(ddx * ddx + ddy * ddy)
     n_piece = torch.ceil(length * (t1 - t0) / _PIECE_LEN).clamp(1, 1 << 16).long()
     rep = _repeat_index(n_piece)
@@ -340,16 +355,22 @@ def _outline_segments(
     vis_idx = torch.nonzero(visible).squeeze(1)
     run_v = (torch.cumsum(start.long(), 0) - 1).index_select(0, vis_idx)
     ra = torch.full((n_runs,), 2.0, dtype=torch.float64, device=v.device).scatter_reduce(
-        0, run_v, ta.index_select(0, vis_idx), reduce="amin")
+        0, run_v, ta.index_select(0, vis_idx), reduce="amin"
+    )
     rb = torch.full((n_runs,), -1.0, dtype=torch.float64, device=v.device).scatter_reduce(
-        0, run_v, tb.index_select(0, vis_idx), reduce="amax")
+        0, run_v, tb.index_select(0, vis_idx), reduce="amax"
+    )
     entry = rep.index_select(0, torch.nonzero(start).squeeze(1))
     return bi.index_select(0, entry), ei.index_select(0, entry), ra, rb
 
 
 def _segment_distance(
-    px: torch.Tensor, py: torch.Tensor,
-    ax: torch.Tensor, ay: torch.Tensor, bx: torch.Tensor, by: torch.Tensor,
+    px: torch.Tensor,
+    py: torch.Tensor,
+    ax: torch.Tensor,
+    ay: torch.Tensor,
+    bx: torch.Tensor,
+    by: torch.Tensor,
 ) -> torch.Tensor:
     """Euclidean distance from points p to segments [a, b]; safe gradients (no sqrt(0))."""
     dx, dy = bx - ax, by - ay
@@ -397,8 +418,7 @@ def _prepare(
     vfin = torch.isfinite(v).all(-1)
     face_ok = _face_mask(face_mask, bsz, n_faces, dev)
     if n_faces:
-        face_ok = face_ok & vfin.index_select(1, faces.reshape(-1)).reshape(
-            bsz, n_faces, 3).all(-1)
+        face_ok = face_ok & vfin.index_select(1, faces.reshape(-1)).reshape(bsz, n_faces, 3).all(-1)
     v = torch.where(vfin[..., None], v, 0.0)
     return v, faces, face_ok, topo
 
@@ -497,13 +517,17 @@ def soft_silhouette(
         dmin = torch.full((n_pix,), math.inf, dtype=torch.float32, device=dev)
         cand_pix, cand_seg, cand_d = [], [], []
         for seg, ix, iy in _box_pairs(x0, x1, y0, y1, max_pairs):
-            d2 = _segment_dist2_nograd(ix.to(torch.float32) + 0.5, iy.to(torch.float32) + 0.5,
-                                       seg_geo.index_select(0, seg))
+            d2 = _segment_dist2_nograd(
+                ix.to(torch.float32) + 0.5, iy.to(torch.float32) + 0.5, seg_geo.index_select(0, seg)
+            )
             near = torch.nonzero(d2 < r2).squeeze(1)
             seg = seg.index_select(0, near)
             d2 = d2.index_select(0, near)
-            pix = pix_base.index_select(0, seg) + iy.index_select(0, near) * w + ix.index_select(
-                0, near)
+            pix = (
+                pix_base.index_select(0, seg)
+                + iy.index_select(0, near) * w
+                + ix.index_select(0, near)
+            )
             dmin.scatter_reduce_(0, pix, d2, reduce="amin")
             cand_pix.append(pix)
             cand_seg.append(seg)
@@ -514,8 +538,9 @@ def soft_silhouette(
             d2 = torch.cat(cand_d)
             win = torch.nonzero(d2 == dmin.index_select(0, pix)).squeeze(1)
             best = torch.full((n_pix,), n_seg, dtype=torch.int64, device=dev)
-            best.scatter_reduce_(0, pix.index_select(0, win), seg.index_select(0, win),
-                                 reduce="amin")
+            best.scatter_reduce_(
+                0, pix.index_select(0, win), seg.index_select(0, win), reduce="amin"
+            )
             band_pix = torch.nonzero(best < n_seg).squeeze(1)
             band_seg = best.index_select(0, band_pix)
         else:
@@ -531,8 +556,12 @@ def soft_silhouette(
         ta = seg_ta.index_select(0, band_seg).to(dtype)[:, None]
         tb = seg_tb.index_select(0, band_seg).to(dtype)[:, None]
         band_batch = torch.div(band_pix, h * w, rounding_mode="floor")
-        per_sample = [int(n) for n in torch.zeros(bsz, dtype=torch.int64, device=dev).index_add_(
-            0, band_batch, torch.ones_like(band_batch))]
+        per_sample = [
+            int(n)
+            for n in torch.zeros(bsz, dtype=torch.int64, device=dev).index_add_(
+                0, band_batch, torch.ones_like(band_batch)
+            )
+        ]
     # Differentiable part: band pixels only. Each sample is evaluated on its own slice so that
     # its values and gradients are bit-identical whatever the other samples hold (vectorised
     # transcendental kernels may round differently depending on an element's position).
@@ -590,5 +619,6 @@ def silhouette_iou_loss(
     inter = (s * t).sum(dim=(1, 2))
     union = (s + t - s * t).sum(dim=(1, 2))
     pos = union > 0
-    return torch.where(pos, 1.0 - inter / torch.where(pos, union, torch.ones_like(union)),
-                       torch.zeros_like(union))
+    return torch.where(
+        pos, 1.0 - inter / torch.where(pos, union, torch.ones_like(union)), torch.zeros_like(union)
+    )

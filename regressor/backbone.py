@@ -17,8 +17,14 @@ from pathlib import Path
 import torch
 from torch import nn
 
-__all__ = ["BasicBlock", "Bottleneck", "ResNet", "RESNET_CONFIGS", "build_backbone",
-           "load_backbone_weights"]
+__all__ = [
+    "BasicBlock",
+    "Bottleneck",
+    "ResNet",
+    "RESNET_CONFIGS",
+    "build_backbone",
+    "load_backbone_weights",
+]
 
 log = logging.getLogger(__name__)
 
@@ -71,8 +77,9 @@ class Bottleneck(nn.Module):
 def _shortcut(inplanes: int, outplanes: int, stride: int) -> nn.Module | None:
     if stride == 1 and inplanes == outplanes:
         return None
-    return nn.Sequential(nn.Conv2d(inplanes, outplanes, 1, stride, bias=False),
-                         nn.BatchNorm2d(outplanes))
+    return nn.Sequential(
+        nn.Conv2d(inplanes, outplanes, 1, stride, bias=False), nn.BatchNorm2d(outplanes)
+    )
 
 
 #: name -> (block, blocks per stage)
@@ -138,8 +145,9 @@ def build_backbone(name: str = "resnet50", width: int = 64) -> ResNet:
     return ResNet(block, layers, width)
 
 
-def load_backbone_weights(backbone: ResNet, source: str | Path | Mapping[str, torch.Tensor],
-                          strict: bool = True) -> list[str]:
+def load_backbone_weights(
+    backbone: ResNet, source: str | Path | Mapping[str, torch.Tensor], strict: bool = True
+) -> list[str]:
     """Load torchvision-style ResNet weights (a file path or a state dict) into ``backbone``.
 
     Accepts plain state dicts, ``{"state_dict": ...}`` / ``{"model": ...}`` wrappers and keys
@@ -162,21 +170,24 @@ def load_backbone_weights(backbone: ResNet, source: str | Path | Mapping[str, to
     for k, v in sd.items():
         for pre in ("module.", "backbone.", "encoder."):
             if k.startswith(pre):
-                k = k[len(pre):]
+                k = k[len(pre) :]
         if k.startswith("fc."):
             continue
         mapped[k] = v
     own = backbone.state_dict()
     for k, v in mapped.items():
         if k in own and tuple(own[k].shape) != tuple(v.shape):
-            raise ValueError(f"backbone weight {k}: shape {tuple(v.shape)} does not match "
-                             f"{tuple(own[k].shape)} (wrong depth or width?)")
+            raise ValueError(
+                f"backbone weight {k}: shape {tuple(v.shape)} does not match "
+                f"{tuple(own[k].shape)} (wrong depth or width?)"
+            )
     missing = [k for k in own if k not in mapped]
     if strict and missing:
         raise ValueError(f"backbone weights miss {len(missing)} entries, e.g. {missing[:3]}")
     unexpected = [k for k in mapped if k not in own]
     if unexpected:
-        log.warning("ignoring %d unexpected backbone keys, e.g. %s", len(unexpected),
-                    unexpected[:3])
+        log.warning(
+            "ignoring %d unexpected backbone keys, e.g. %s", len(unexpected), unexpected[:3]
+        )
     backbone.load_state_dict({k: v for k, v in mapped.items() if k in own}, strict=False)
     return missing

@@ -35,8 +35,19 @@ from fitting.camera import project_perspective
 from fitting.synthetic import make_synthetic
 from regressor.model import is_human_class
 
-__all__ = ["DataConfig", "LAYOUT_NAMES", "K_MAX", "J_MAX", "S_MAX", "SyntheticPool",
-           "render_synthetic_pool", "paint_mesh", "RealCropDataset", "crop_geometry", "crop_image"]
+__all__ = [
+    "DataConfig",
+    "LAYOUT_NAMES",
+    "K_MAX",
+    "J_MAX",
+    "S_MAX",
+    "SyntheticPool",
+    "render_synthetic_pool",
+    "paint_mesh",
+    "RealCropDataset",
+    "crop_geometry",
+    "crop_image",
+]
 
 log = logging.getLogger(__name__)
 
@@ -47,32 +58,50 @@ J_MAX = 40
 S_MAX = 32
 
 #: layout used for each body class's synthetic annotations
-SYNTH_LAYOUTS = {"human": "coco17", "dog": "stanford_extra24", "horse": "animal_pose20",
-                 "cow": "animal_pose20", "cat": "animal_pose20"}
-_COLOURS = {"human": [(0.85, 0.65, 0.55), (0.55, 0.4, 0.3), (0.3, 0.4, 0.7), (0.8, 0.3, 0.3)],
-            "dog": [(0.55, 0.4, 0.25), (0.9, 0.85, 0.7), (0.2, 0.2, 0.2)],
-            "horse": [(0.45, 0.3, 0.2), (0.2, 0.15, 0.1), (0.85, 0.85, 0.8)],
-            "cow": [(0.9, 0.9, 0.85), (0.3, 0.2, 0.15), (0.1, 0.1, 0.1)],
-            "cat": [(0.6, 0.5, 0.4), (0.3, 0.3, 0.3)]}
+SYNTH_LAYOUTS = {
+    "human": "coco17",
+    "dog": "stanford_extra24",
+    "horse": "animal_pose20",
+    "cow": "animal_pose20",
+    "cat": "animal_pose20",
+}
+_COLOURS = {
+    "human": [(0.85, 0.65, 0.55), (0.55, 0.4, 0.3), (0.3, 0.4, 0.7), (0.8, 0.3, 0.3)],
+    "dog": [(0.55, 0.4, 0.25), (0.9, 0.85, 0.7), (0.2, 0.2, 0.2)],
+    "horse": [(0.45, 0.3, 0.2), (0.2, 0.15, 0.1), (0.85, 0.85, 0.8)],
+    "cow": [(0.9, 0.9, 0.85), (0.3, 0.2, 0.15), (0.1, 0.1, 0.1)],
+    "cat": [(0.6, 0.5, 0.4), (0.3, 0.3, 0.3)],
+}
 
 
 @dataclass
 class DataConfig:
     """Training data."""
 
-    synthetic_size: int = field(default=2048, metadata={
-        "help": "synthetic renders kept in the pool (rendered once; CPU cost bounded)"})
+    synthetic_size: int = field(
+        default=2048,
+        metadata={"help": "synthetic renders kept in the pool (rendered once; CPU cost bounded)"},
+    )
     synthetic_seed: int = field(default=0, metadata={"help": "seed of the synthetic pool"})
-    synthetic_human_fraction: float = field(default=0.5, metadata={
-        "help": "fraction of synthetic samples that are humans (the rest split evenly over "
-                "the animal classes)"})
-    annotations: tuple[str, ...] = field(default=(), metadata={
-        "help": "real annotation files/folders (fitting.readers formats), comma-separated"})
+    synthetic_human_fraction: float = field(
+        default=0.5,
+        metadata={
+            "help": "fraction of synthetic samples that are humans (the rest split evenly over "
+            "the animal classes)"
+        },
+    )
+    annotations: tuple[str, ...] = field(
+        default=(),
+        metadata={
+            "help": "real annotation files/folders (fitting.readers formats), comma-separated"
+        },
+    )
     images_dir: str | None = field(default=None, metadata={"help": "image folder for real data"})
     crop_scale: float = field(default=1.2, metadata={"help": "crop side / bbox longer side"})
     mask_size: int = field(default=64, metadata={"help": "silhouette resolution, pixels"})
-    colour_jitter: float = field(default=0.15, metadata={
-        "help": "per-channel brightness jitter applied to training crops"})
+    colour_jitter: float = field(
+        default=0.15, metadata={"help": "per-channel brightness jitter applied to training crops"}
+    )
 
 
 def _empty_sample(size: int, mask_size: int) -> dict[str, torch.Tensor]:
@@ -109,9 +138,16 @@ def _background(size: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def render_synthetic_pool(
-    models: dict[str, BodyModel], class_names: Sequence[str], n: int, size: int,
-    mask_size: int = 64, seed: int = 0, human_fraction: float = 0.5, shape_prior=None,
-    limits: dict | None = None, chunk: int = 32,
+    models: dict[str, BodyModel],
+    class_names: Sequence[str],
+    n: int,
+    size: int,
+    mask_size: int = 64,
+    seed: int = 0,
+    human_fraction: float = 0.5,
+    shape_prior=None,
+    limits: dict | None = None,
+    chunk: int = 32,
 ) -> dict[str, torch.Tensor]:
     """Render ``n`` random crops of the built-in bodies (random pose, shape, view, colours,
     lighting, background), stacked into tensors (sample keys, with a leading ``n``).
@@ -138,8 +174,10 @@ def render_synthetic_pool(
             cls_seq.append(humans[0])
         else:
             cls_seq.append(animals[int(rng.integers(len(animals)))])
-    out = {k: torch.zeros((n, *v.shape), dtype=v.dtype)
-           for k, v in _empty_sample(size, mask_size).items()}
+    out = {
+        k: torch.zeros((n, *v.shape), dtype=v.dtype)
+        for k, v in _empty_sample(size, mask_size).items()
+    }
     order = np.argsort([c for c in cls_seq], kind="stable")
     # render in chunks of one class
     i = 0
@@ -149,14 +187,25 @@ def render_synthetic_pool(
         while j < n and j - i < chunk and cls_seq[order[j]] == cname:
             j += 1
         idx = order[i:j]
-        _render_chunk(out, idx, cname, models, list(class_names), size, mask_size, rng,
-                      shape_prior, limits or {})
+        _render_chunk(
+            out,
+            idx,
+            cname,
+            models,
+            list(class_names),
+            size,
+            mask_size,
+            rng,
+            shape_prior,
+            limits or {},
+        )
         i = j
     return out
 
 
-def _render_chunk(out, idx, cname, models, class_names, size, mask_size, rng, shape_prior,
-                  limits) -> None:
+def _render_chunk(
+    out, idx, cname, models, class_names, size, mask_size, rng, shape_prior, limits
+) -> None:
     human = is_human_class(cname)
     body = "human" if human else "quadruped"
     model = models[body]
@@ -164,16 +213,26 @@ def _render_chunk(out, idx, cname, models, class_names, size, mask_size, rng, sh
     layout = SYNTH_LAYOUTS.get(cname.lower(), "coco17" if human else "animal_pose20")
     if human:
         betas = torch.as_tensor(rng.normal(0, 1.0, (b, model.num_betas)))
-    elif shape_prior is not None and cname.lower() in [c.lower() for c in
-                                                        shape_prior.class_names]:
+    elif shape_prior is not None and cname.lower() in [c.lower() for c in shape_prior.class_names]:
         betas = torch.as_tensor(shape_prior.sample(cname.lower(), b, rng))
     else:
         betas = torch.as_tensor(rng.normal(0, 1.0, (b, model.num_betas)))
     yaw = torch.as_tensor(rng.uniform(0, 2 * math.pi, b))
-    syn = make_synthetic(model, layout, b, seed=int(rng.integers(2**31)), image_size=(size, size),
-                         pose_scale=float(rng.uniform(0.15, 0.35)), noise_px=0.0,
-                         fill=float(rng.uniform(0.55, 0.85)), masks=True, betas=betas,
-                         max_pitch_deg=25.0, yaw=yaw, limits=limits.get(body))
+    syn = make_synthetic(
+        model,
+        layout,
+        b,
+        seed=int(rng.integers(2**31)),
+        image_size=(size, size),
+        pose_scale=float(rng.uniform(0.15, 0.35)),
+        noise_px=0.0,
+        fill=float(rng.uniform(0.55, 0.85)),
+        masks=True,
+        betas=betas,
+        max_pitch_deg=25.0,
+        yaw=yaw,
+        limits=limits.get(body),
+    )
     focal = syn.obs.focal
     principal = torch.tensor([[size / 2, size / 2]], dtype=torch.float64).expand(b, 2)
     vpx, depth = project_perspective(syn.vertices, focal, principal)
@@ -184,14 +243,23 @@ def _render_chunk(out, idx, cname, models, class_names, size, mask_size, rng, sh
     colours = _COLOURS.get(cname.lower(), _COLOURS["dog"])
     for t, i in enumerate(idx):
         bg = _background(size, rng)
-        col = np.clip(np.asarray(colours[int(rng.integers(len(colours)))]) *
-                      rng.uniform(0.8, 1.2, 3), 0, 1)
-        img = paint_mesh(bg, vpx[t].numpy(), depth[t].numpy(), faces, syn.vertices[t].numpy(),
-                         color=tuple(col), ambient=float(rng.uniform(0.2, 0.6)))
+        col = np.clip(
+            np.asarray(colours[int(rng.integers(len(colours)))]) * rng.uniform(0.8, 1.2, 3), 0, 1
+        )
+        img = paint_mesh(
+            bg,
+            vpx[t].numpy(),
+            depth[t].numpy(),
+            faces,
+            syn.vertices[t].numpy(),
+            color=tuple(col),
+            ambient=float(rng.uniform(0.2, 0.6)),
+        )
         out["image"][i] = torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1) / 255.0
         mask = syn.obs.masks[t].astype(np.float32)
-        out["mask"][i] = torch.from_numpy(cv2.resize(mask, (mask_size, mask_size),
-                                                     interpolation=cv2.INTER_AREA))
+        out["mask"][i] = torch.from_numpy(
+            cv2.resize(mask, (mask_size, mask_size), interpolation=cv2.INTER_AREA)
+        )
         kp = syn.obs.keypoints[t].float() / (size / 2) - 1.0
         vis = syn.obs.confidence[t].float()
         inside = (kp.abs() <= 1.0).all(-1)
@@ -207,9 +275,16 @@ def _render_chunk(out, idx, cname, models, class_names, size, mask_size, rng, sh
         out["gt_joints"][i, :nj] = syn.joints[t].float()
 
 
-def paint_mesh(image: np.ndarray, verts_px: np.ndarray, depth: np.ndarray, faces: np.ndarray,
-               verts_cam: np.ndarray, color: Sequence[float], ambient: float = 0.35,
-               subpixel_bits: int = 2) -> np.ndarray:
+def paint_mesh(
+    image: np.ndarray,
+    verts_px: np.ndarray,
+    depth: np.ndarray,
+    faces: np.ndarray,
+    verts_cam: np.ndarray,
+    color: Sequence[float],
+    ambient: float = 0.35,
+    subpixel_bits: int = 2,
+) -> np.ndarray:
     """Lambert-shaded mesh painted over ``image`` (painter's algorithm with anti-aliased
     ``cv2.fillConvexPoly``; ~10x faster than :func:`fitting.render.shade_overlay`'s z-buffer,
     with the same headlight shading ``ambient + (1 - ambient) |n . l|``).
@@ -241,8 +316,9 @@ def paint_mesh(image: np.ndarray, verts_px: np.ndarray, depth: np.ndarray, faces
     out = np.ascontiguousarray(image.copy())
     for i in np.argsort(-fd.mean(1)):
         if ok[i]:
-            cv2.fillConvexPoly(out, pts[i], cols[i].tolist(), lineType=cv2.LINE_AA,
-                               shift=subpixel_bits)
+            cv2.fillConvexPoly(
+                out, pts[i], cols[i].tolist(), lineType=cv2.LINE_AA, shift=subpixel_bits
+            )
     return out
 
 
@@ -272,13 +348,20 @@ def crop_geometry(bbox: Sequence[float], crop_scale: float) -> tuple[float, floa
     return x + w / 2, y + h / 2, side
 
 
-def crop_image(image: np.ndarray, cx: float, cy: float, side: float, size: int,
-               interpolation: int = cv2.INTER_LINEAR) -> np.ndarray:
+def crop_image(
+    image: np.ndarray,
+    cx: float,
+    cy: float,
+    side: float,
+    size: int,
+    interpolation: int = cv2.INTER_LINEAR,
+) -> np.ndarray:
     """Square crop of ``side`` px centred at (cx, cy) resized to ``size`` px (zero padding)."""
     a = size / side
     m = np.array([[a, 0, size / 2 - a * cx], [0, a, size / 2 - a * cy]], dtype=np.float64)
-    return cv2.warpAffine(image, m, (size, size), flags=interpolation,
-                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return cv2.warpAffine(
+        image, m, (size, size), flags=interpolation, borderMode=cv2.BORDER_CONSTANT, borderValue=0
+    )
 
 
 class RealCropDataset(Dataset):
@@ -288,15 +371,22 @@ class RealCropDataset(Dataset):
     log message). Keypoints and masks are transformed to the crop.
     """
 
-    def __init__(self, instances: Sequence, class_names: Sequence[str], size: int,
-                 mask_size: int = 64, crop_scale: float = 1.2) -> None:
+    def __init__(
+        self,
+        instances: Sequence,
+        class_names: Sequence[str],
+        size: int,
+        mask_size: int = 64,
+        crop_scale: float = 1.2,
+    ) -> None:
         self.class_names = [c.lower() for c in class_names]
         self.size, self.mask_size, self.crop_scale = size, mask_size, crop_scale
         self.items = []
         for inst in instances:
             name = "human" if inst.body_class == "human" else (inst.family or "")
-            if name not in self.class_names and not (name == "human" and "person" in
-                                                     self.class_names):
+            if name not in self.class_names and not (
+                name == "human" and "person" in self.class_names
+            ):
                 log.info("skipping %s: class %r not in %s", inst.id, name, self.class_names)
                 continue
             if inst.bbox is None:
@@ -320,8 +410,10 @@ class RealCropDataset(Dataset):
         img = crop_image(inst.load_image(), cx, cy, side, self.size)
         s["image"] = torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1).float() / 255
         k = inst.num_keypoints
-        kp = (torch.tensor(np.array(inst.keypoints), dtype=torch.float32)
-              - torch.tensor([cx, cy], dtype=torch.float32)) / (side / 2)
+        kp = (
+            torch.tensor(np.array(inst.keypoints), dtype=torch.float32)
+            - torch.tensor([cx, cy], dtype=torch.float32)
+        ) / (side / 2)
         vis = torch.tensor(np.array(inst.confidence), dtype=torch.float32)
         vis = vis * (kp.abs() <= 1.0).all(-1)
         s["keypoints"][:k] = kp
@@ -331,8 +423,9 @@ class RealCropDataset(Dataset):
         s["layout_id"] = torch.tensor(LAYOUT_NAMES.index(inst.layout))
         mask = inst.load_mask()
         if mask is not None:
-            m = crop_image(mask.astype(np.float32), cx, cy, side, self.mask_size,
-                           interpolation=cv2.INTER_AREA)
+            m = crop_image(
+                mask.astype(np.float32), cx, cy, side, self.mask_size, interpolation=cv2.INTER_AREA
+            )
             s["mask"] = torch.from_numpy(m)
             s["has_mask"] = torch.tensor(True)
         return s

@@ -26,8 +26,13 @@ from fitting.problem import BodyParams
 from regressor.data import crop_geometry, crop_image
 from regressor.model import BranchOutput, is_human_class
 
-__all__ = ["DEFAULT_CHECKPOINT", "RegressorPrediction", "RegressorInitializer",
-           "crop_rotation", "branch_to_camera"]
+__all__ = [
+    "DEFAULT_CHECKPOINT",
+    "RegressorPrediction",
+    "RegressorInitializer",
+    "crop_rotation",
+    "branch_to_camera",
+]
 
 log = logging.getLogger(__name__)
 
@@ -62,8 +67,9 @@ class RegressorPrediction:
         return self.human if body_class == "human" else self.quadruped
 
 
-def crop_rotation(centre_px: torch.Tensor, principal: torch.Tensor, focal: torch.Tensor
-                  ) -> tuple[torch.Tensor, torch.Tensor]:
+def crop_rotation(
+    centre_px: torch.Tensor, principal: torch.Tensor, focal: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Rotation from a virtual camera looking at the crop centre to the image camera.
 
     Args:
@@ -72,8 +78,7 @@ def crop_rotation(centre_px: torch.Tensor, principal: torch.Tensor, focal: torch
     Returns:
         ``R`` (B,3,3) with ``R @ (0,0,1) = ray direction``, and ``F_eff`` (B,) = focal * |ray|.
     """
-    ray = torch.cat([(centre_px - principal) / focal[:, None], torch.ones_like(focal)[:, None]],
-                    -1)
+    ray = torch.cat([(centre_px - principal) / focal[:, None], torch.ones_like(focal)[:, None]], -1)
     norm = ray.norm(dim=-1)
     d = ray / norm[:, None]
     z = torch.zeros_like(d)
@@ -84,12 +89,18 @@ def crop_rotation(centre_px: torch.Tensor, principal: torch.Tensor, focal: torch
     aa = axis / sin[:, None] * angle[:, None]
     aa = torch.where((axis.norm(dim=-1) > 1e-12)[:, None], aa, torch.zeros_like(aa))
     from bodymodels.rotations import axis_angle_to_matrix
+
     return axis_angle_to_matrix(aa), focal * norm
 
 
-def branch_to_camera(br: BranchOutput, centre_px: torch.Tensor, side_px: torch.Tensor,
-                     image_size: torch.Tensor, focal: torch.Tensor,
-                     root_joint: torch.Tensor) -> BodyParams:
+def branch_to_camera(
+    br: BranchOutput,
+    centre_px: torch.Tensor,
+    side_px: torch.Tensor,
+    image_size: torch.Tensor,
+    focal: torch.Tensor,
+    root_joint: torch.Tensor,
+) -> BodyParams:
     """Convert one branch's crop-frame prediction to the image camera.
 
     Args:
@@ -104,9 +115,18 @@ def branch_to_camera(br: BranchOutput, centre_px: torch.Tensor, side_px: torch.T
     principal = torch.stack([image_size[:, 1], image_size[:, 0]], -1).to(dt) / 2
     rot, f_eff = crop_rotation(centre_px.to(dt), principal, focal.to(dt))
     s, t = br.cam[:, 0].to(dt), br.cam[:, 1:].to(dt)
-    tv = torch.stack([weak_perspective_to_translation(s[i:i + 1], t[i:i + 1], f_eff[i:i + 1],
-                                                      float(side_px[i]))[0]
-                      for i in range(s.shape[0])]) if s.shape[0] else t.new_zeros(0, 3)
+    tv = (
+        torch.stack(
+            [
+                weak_perspective_to_translation(
+                    s[i : i + 1], t[i : i + 1], f_eff[i : i + 1], float(side_px[i])
+                )[0]
+                for i in range(s.shape[0])
+            ]
+        )
+        if s.shape[0]
+        else t.new_zeros(0, 3)
+    )
     j0 = root_joint.to(dt)
     transl = (rot @ (tv + j0)[..., None])[..., 0] - j0
     rotmats = br.rotmats.to(dt).clone()
@@ -128,10 +148,16 @@ class RegressorInitializer:
         batch_size: crops per forward pass.
     """
 
-    def __init__(self, checkpoint_path: str | Path | None = None, device: str = "cpu",
-                 focal_factor: float = DEFAULT_FOCAL_FACTOR, crop_scale: float | None = None,
-                 batch_size: int = 32) -> None:
+    def __init__(
+        self,
+        checkpoint_path: str | Path | None = None,
+        device: str = "cpu",
+        focal_factor: float = DEFAULT_FOCAL_FACTOR,
+        crop_scale: float | None = None,
+        batch_size: int = 32,
+    ) -> None:
         from regressor.train import load_checkpoint, load_regressor
+
         path = Path(checkpoint_path) if checkpoint_path is not None else DEFAULT_CHECKPOINT
         if not path.is_file():
             raise FileNotFoundError(f"regressor checkpoint {path} not found")
@@ -168,9 +194,12 @@ class RegressorInitializer:
         return model(betas.to(model.v_template.dtype)).joints[:, 0]
 
     @torch.no_grad()
-    def predict_images(self, images: Sequence[np.ndarray], bboxes: Sequence[Sequence[float]],
-                       image_sizes: Sequence[tuple[int, int]] | None = None
-                       ) -> list[RegressorPrediction]:
+    def predict_images(
+        self,
+        images: Sequence[np.ndarray],
+        bboxes: Sequence[Sequence[float]],
+        image_sizes: Sequence[tuple[int, int]] | None = None,
+    ) -> list[RegressorPrediction]:
         """Predictions for images with one box each.
 
         Args:
@@ -186,8 +215,12 @@ class RegressorInitializer:
         for start in range(0, len(images), self.batch_size):
             sl = slice(start, start + self.batch_size)
             geo = [crop_geometry(b, self.crop_scale) for b in bboxes[sl]]
-            crops = np.stack([crop_image(np.asarray(im), cx, cy, side, s)
-                              for im, (cx, cy, side) in zip(images[sl], geo, strict=True)])
+            crops = np.stack(
+                [
+                    crop_image(np.asarray(im), cx, cy, side, s)
+                    for im, (cx, cy, side) in zip(images[sl], geo, strict=True)
+                ]
+            )
             x = torch.from_numpy(crops).permute(0, 3, 1, 2).float().div(255).to(self.device)
             out = self.net(x)
             probs = out.logits.softmax(-1).double().cpu()
@@ -195,18 +228,38 @@ class RegressorInitializer:
             side = torch.tensor([g[2] for g in geo], dtype=torch.float64)
             hw = torch.tensor([list(z) for z in sizes[sl]], dtype=torch.float64)
             focal = self.focal_factor * hw.max(-1).values
-            cpu = {k: BranchOutput(b.rotmats.cpu(), b.betas.cpu(), b.cam.cpu())
-                   for k, b in (("h", out.human), ("a", out.animal))}
-            hum = branch_to_camera(cpu["h"], centre, side, hw, focal,
-                                   self._root_joint(self.human_model, cpu["h"].betas))
-            quad = branch_to_camera(cpu["a"], centre, side, hw, focal,
-                                    self._root_joint(self.quadruped_model, cpu["a"].betas))
+            cpu = {
+                k: BranchOutput(b.rotmats.cpu(), b.betas.cpu(), b.cam.cpu())
+                for k, b in (("h", out.human), ("a", out.animal))
+            }
+            hum = branch_to_camera(
+                cpu["h"],
+                centre,
+                side,
+                hw,
+                focal,
+                self._root_joint(self.human_model, cpu["h"].betas),
+            )
+            quad = branch_to_camera(
+                cpu["a"],
+                centre,
+                side,
+                hw,
+                focal,
+                self._root_joint(self.quadruped_model, cpu["a"].betas),
+            )
             mask_h = torch.tensor([is_human_class(c) for c in self.class_names])
             for i in range(probs.shape[0]):
                 p = probs[i]
                 ph = float(p[mask_h].sum())
-                res.append(RegressorPrediction(
-                    self.class_names, p, self.class_names[int(p.argmax())],
-                    "human" if ph >= 0.5 else "quadruped", hum.index(slice(i, i + 1)),
-                    quad.index(slice(i, i + 1))))
+                res.append(
+                    RegressorPrediction(
+                        self.class_names,
+                        p,
+                        self.class_names[int(p.argmax())],
+                        "human" if ph >= 0.5 else "quadruped",
+                        hum.index(slice(i, i + 1)),
+                        quad.index(slice(i, i + 1)),
+                    )
+                )
         return res

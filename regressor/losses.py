@@ -55,24 +55,33 @@ class LossConfig:
     full_human: float = field(default=15.0, metadata={"help": "lambda_f^h, human keypoints"})
     full_animal: float = field(default=5.0, metadata={"help": "lambda_f^a, animal keypoints"})
     sub: float = field(default=0.1, metadata={"help": "lambda_s, sub-keypoint (mimic) loss"})
-    subkeypoints: int = field(default=10, metadata={
-        "help": "sub-keypoint setting: 0 (none), 6, 10 (paper) or 15"})
+    subkeypoints: int = field(
+        default=10, metadata={"help": "sub-keypoint setting: 0 (none), 6, 10 (paper) or 15"}
+    )
     silhouette: float = field(default=0.0075, metadata={"help": "lambda_sil, animal -IoU"})
-    shape_animal: float = field(default=1e-5, metadata={
-        "help": "lambda_sh^a, class-selective Mahalanobis shape prior"})
+    shape_animal: float = field(
+        default=1e-5, metadata={"help": "lambda_sh^a, class-selective Mahalanobis shape prior"}
+    )
     shape_human: float = field(default=1e-3, metadata={"help": "L2 prior on human betas"})
-    shape_mimic: float = field(default=1e-5, metadata={
-        "help": "quadruped shape prior (best class) for the mimic body of human samples"})
+    shape_mimic: float = field(
+        default=1e-5,
+        metadata={"help": "quadruped shape prior (best class) for the mimic body of human samples"},
+    )
     joint_limits: float = field(default=0.1, metadata={"help": "joint-limit penalty, both"})
     pose_l2: float = field(default=1e-3, metadata={"help": "L2 on local (non-root) pose"})
     classification: float = field(default=1.0, metadata={"help": "cross-entropy weight"})
     silhouette_sigma: float = field(default=1.0, metadata={"help": "soft silhouette blur, px"})
-    joints3d: float = field(default=0.0, metadata={
-        "help": "synthetic 3D supervision: root-relative joints (m^2); 0 in the paper"})
-    rotations3d: float = field(default=0.0, metadata={
-        "help": "synthetic 3D supervision: rotation-matrix MSE; 0 in the paper"})
-    betas3d: float = field(default=0.0, metadata={
-        "help": "synthetic 3D supervision: betas MSE; 0 in the paper"})
+    joints3d: float = field(
+        default=0.0,
+        metadata={"help": "synthetic 3D supervision: root-relative joints (m^2); 0 in the paper"},
+    )
+    rotations3d: float = field(
+        default=0.0,
+        metadata={"help": "synthetic 3D supervision: rotation-matrix MSE; 0 in the paper"},
+    )
+    betas3d: float = field(
+        default=0.0, metadata={"help": "synthetic 3D supervision: betas MSE; 0 in the paper"}
+    )
 
 
 def project_branch(model: BodyModel, br: BranchOutput, layouts: list[str]):
@@ -106,8 +115,16 @@ class DeMRLoss(torch.nn.Module):
         human_limits, animal_limits: optional ``JointLimitPrior``.
     """
 
-    def __init__(self, cfg: LossConfig, human: BodyModel, animal: BodyModel,
-                 class_names, shape_prior=None, human_limits=None, animal_limits=None) -> None:
+    def __init__(
+        self,
+        cfg: LossConfig,
+        human: BodyModel,
+        animal: BodyModel,
+        class_names,
+        shape_prior=None,
+        human_limits=None,
+        animal_limits=None,
+    ) -> None:
         super().__init__()
         self.cfg = cfg
         self.human, self.animal = human, animal
@@ -123,8 +140,15 @@ class DeMRLoss(torch.nn.Module):
         self.register_buffer("prior_index", torch.tensor(prior_idx))
 
     # ------------------------------------------------------------------------------------
-    def _branch_terms(self, model, br: BranchOutput, batch, own: torch.Tensor, body: str,
-                      terms: dict[str, torch.Tensor]) -> torch.Tensor:
+    def _branch_terms(
+        self,
+        model,
+        br: BranchOutput,
+        batch,
+        own: torch.Tensor,
+        body: str,
+        terms: dict[str, torch.Tensor],
+    ) -> torch.Tensor:
         """Keypoint losses of one branch; returns the posed body output."""
         cfg = self.cfg
         b = own.shape[0]
@@ -154,8 +178,9 @@ class DeMRLoss(torch.nn.Module):
         terms[f"sub_from_{body}"] = sub  # sub-keypoints of the *other* class, this body
         return out
 
-    def forward(self, pred: DeMROutput, batch: dict[str, torch.Tensor]
-                ) -> tuple[torch.Tensor, dict[str, float]]:
+    def forward(
+        self, pred: DeMROutput, batch: dict[str, torch.Tensor]
+    ) -> tuple[torch.Tensor, dict[str, float]]:
         """Total loss (scalar) and a dict of its (batch-mean, weighted) components."""
         cfg = self.cfg
         alpha = batch["is_human"].bool()
@@ -213,7 +238,7 @@ class DeMRLoss(torch.nn.Module):
             l2 = l2 + (aa[:, 1:] ** 2).sum((-1, -2)).mean()
         out["limits"] = cfg.joint_limits * lim
         out["pose_l2"] = cfg.pose_l2 * l2
-        out["shape_h"] = cfg.shape_human * (pred.human.betas ** 2).sum(-1).mean()
+        out["shape_h"] = cfg.shape_human * (pred.human.betas**2).sum(-1).mean()
         betas_a = pred.animal.betas
         cls = batch["class_index"]
         pidx = self.prior_index[cls]
@@ -225,7 +250,7 @@ class DeMRLoss(torch.nn.Module):
             e_own = torch.where(known, e_own, e_all.min(1).values)
             e_best = e_all.min(1).values
         else:
-            e_own = e_best = (betas_a ** 2).sum(-1)
+            e_own = e_best = (betas_a**2).sum(-1)
         out["shape_a"] = cfg.shape_animal * ((1 - a) * e_own).mean()
         out["shape_mimic"] = cfg.shape_mimic * (a * e_best).mean()
         return out
@@ -237,8 +262,10 @@ class DeMRLoss(torch.nn.Module):
         jl = pred.logits.new_zeros(())
         rl = pred.logits.new_zeros(())
         bl = pred.logits.new_zeros(())
-        for own, out, br, model in ((alpha, out_h, pred.human, self.human),
-                                    (~alpha, out_a, pred.animal, self.animal)):
+        for own, out, br, model in (
+            (alpha, out_h, pred.human, self.human),
+            (~alpha, out_a, pred.animal, self.animal),
+        ):
             sel = torch.nonzero(own & has).squeeze(1)
             if sel.numel() == 0:
                 continue
@@ -251,5 +278,8 @@ class DeMRLoss(torch.nn.Module):
             gr = axis_angle_to_matrix(batch["gt_pose"][sel, :nj])
             rl = rl + ((br.rotmats[sel] - gr) ** 2).sum((-1, -2)).mean(-1).sum() / b
             bl = bl + ((br.betas[sel] - batch["gt_betas"][sel, :ns]) ** 2).mean(-1).sum() / b
-        return {"joints3d": cfg.joints3d * jl, "rot3d": cfg.rotations3d * rl,
-                "betas3d": cfg.betas3d * bl}
+        return {
+            "joints3d": cfg.joints3d * jl,
+            "rot3d": cfg.rotations3d * rl,
+            "betas3d": cfg.betas3d * bl,
+        }

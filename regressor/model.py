@@ -21,8 +21,17 @@ from bodymodels.rotations import matrix_to_rot6d, rot6d_to_matrix
 from fitting.camera import BODY_TO_CAMERA
 from regressor.backbone import build_backbone
 
-__all__ = ["ModelConfig", "CSBN", "MeshHead", "BranchOutput", "DeMROutput", "DeMRNet",
-           "HUMAN_CLASS_NAMES", "is_human_class", "count_parameters"]
+__all__ = [
+    "ModelConfig",
+    "CSBN",
+    "MeshHead",
+    "BranchOutput",
+    "DeMROutput",
+    "DeMRNet",
+    "HUMAN_CLASS_NAMES",
+    "is_human_class",
+    "count_parameters",
+]
 
 #: class names served by the human (SMPL) branch; every other class uses the quadruped branch.
 HUMAN_CLASS_NAMES = ("human", "person")
@@ -37,24 +46,34 @@ def is_human_class(name: str) -> bool:
 class ModelConfig:
     """Architecture of the DeMR regressor."""
 
-    backbone: str = field(default="resnet50",
-                          metadata={"help": "feature extractor: resnet18, resnet34 or resnet50"})
+    backbone: str = field(
+        default="resnet50", metadata={"help": "feature extractor: resnet18, resnet34 or resnet50"}
+    )
     width: int = field(default=64, metadata={"help": "backbone base width (64: standard ResNet)"})
     input_size: int = field(default=224, metadata={"help": "square input crop side, pixels"})
     class_names: tuple[str, ...] = field(
         default=("human", "dog", "horse", "cow"),
-        metadata={"help": "classes of the class head; 'human' uses the SMPL branch, the rest "
-                          "the SMAL branch (names must be classes of the quadruped shape prior)"})
-    csbn: bool = field(default=True, metadata={
-        "help": "class-specific batch normalisation in front of each branch (off: one shared "
-                "BatchNorm1d for both branches, the paper's naive model)"})
+        metadata={
+            "help": "classes of the class head; 'human' uses the SMPL branch, the rest "
+            "the SMAL branch (names must be classes of the quadruped shape prior)"
+        },
+    )
+    csbn: bool = field(
+        default=True,
+        metadata={
+            "help": "class-specific batch normalisation in front of each branch (off: one shared "
+            "BatchNorm1d for both branches, the paper's naive model)"
+        },
+    )
     ief_iters: int = field(default=3, metadata={"help": "iterative error feedback iterations"})
     head_hidden: int = field(default=1024, metadata={"help": "hidden units of the mesh heads"})
     dropout: float = field(default=0.5, metadata={"help": "dropout in the mesh heads"})
-    human_model: str = field(default="builtin_human",
-                             metadata={"help": "human body model (bodymodels.load_model name)"})
-    quadruped_model: str = field(default="builtin_quadruped",
-                                 metadata={"help": "quadruped body model name or path"})
+    human_model: str = field(
+        default="builtin_human", metadata={"help": "human body model (bodymodels.load_model name)"}
+    )
+    quadruped_model: str = field(
+        default="builtin_quadruped", metadata={"help": "quadruped body model name or path"}
+    )
 
 
 def count_parameters(module: nn.Module) -> int:
@@ -146,9 +165,17 @@ class MeshHead(nn.Module):
         dropout: dropout probability.
     """
 
-    def __init__(self, feat_dim: int, num_joints: int, num_betas: int, init_root: torch.Tensor,
-                 init_scale: float, hidden: int = 1024, iters: int = 3,
-                 dropout: float = 0.5) -> None:
+    def __init__(
+        self,
+        feat_dim: int,
+        num_joints: int,
+        num_betas: int,
+        init_root: torch.Tensor,
+        init_scale: float,
+        hidden: int = 1024,
+        iters: int = 3,
+        dropout: float = 0.5,
+    ) -> None:
         super().__init__()
         self.num_joints, self.num_betas, self.iters = num_joints, num_betas, iters
         npose = num_joints * 6
@@ -212,15 +239,30 @@ class DeMRNet(nn.Module):
         else:
             self.bn_shared = CSBN(d)
         root = BODY_TO_CAMERA.float()
-        self.human_head = MeshHead(d, human.num_joints, human.num_betas, root,
-                                   _mean_scale(human), cfg.head_hidden, cfg.ief_iters,
-                                   cfg.dropout)
-        self.animal_head = MeshHead(d, animal.num_joints, animal.num_betas, root,
-                                    _mean_scale(animal), cfg.head_hidden, cfg.ief_iters,
-                                    cfg.dropout)
+        self.human_head = MeshHead(
+            d,
+            human.num_joints,
+            human.num_betas,
+            root,
+            _mean_scale(human),
+            cfg.head_hidden,
+            cfg.ief_iters,
+            cfg.dropout,
+        )
+        self.animal_head = MeshHead(
+            d,
+            animal.num_joints,
+            animal.num_betas,
+            root,
+            _mean_scale(animal),
+            cfg.head_hidden,
+            cfg.ief_iters,
+            cfg.dropout,
+        )
         self.class_head = nn.Linear(d, len(cfg.class_names))
-        self.register_buffer("human_class_mask", torch.tensor(
-            [is_human_class(c) for c in cfg.class_names]))
+        self.register_buffer(
+            "human_class_mask", torch.tensor([is_human_class(c) for c in cfg.class_names])
+        )
         self.register_buffer("pixel_mean", torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1))
         self.register_buffer("pixel_std", torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1))
 

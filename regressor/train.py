@@ -31,8 +31,18 @@ from regressor.data import DataConfig, RealCropDataset, SyntheticPool, render_sy
 from regressor.losses import DeMRLoss, LossConfig
 from regressor.model import DeMRNet, ModelConfig, count_parameters
 
-__all__ = ["TrainConfig", "ABLATIONS", "apply_ablation", "build_models", "build_loss",
-           "train", "save_checkpoint", "load_checkpoint", "load_regressor", "export_compact"]
+__all__ = [
+    "TrainConfig",
+    "ABLATIONS",
+    "apply_ablation",
+    "build_models",
+    "build_loss",
+    "train",
+    "save_checkpoint",
+    "load_checkpoint",
+    "load_regressor",
+    "export_compact",
+]
 
 log = logging.getLogger(__name__)
 
@@ -48,8 +58,12 @@ class TrainConfig:
     loss: LossConfig = field(default_factory=LossConfig)
     data: DataConfig = field(default_factory=DataConfig)
     out_dir: str = field(default="runs/regressor", metadata={"help": "output folder"})
-    ablation: str = field(default="full", metadata={
-        "help": "naive (no sub-keypoints, no CSBN), sub (+sub-keypoints), full (+sub+CSBN)"})
+    ablation: str = field(
+        default="full",
+        metadata={
+            "help": "naive (no sub-keypoints, no CSBN), sub (+sub-keypoints), full (+sub+CSBN)"
+        },
+    )
     steps: int = field(default=20000, metadata={"help": "optimisation steps"})
     batch_size: int = field(default=64, metadata={"help": "samples per batch"})
     lr: float = field(default=5e-5, metadata={"help": "AdamW learning rate"})
@@ -58,10 +72,16 @@ class TrainConfig:
     threads: int = field(default=2, metadata={"help": "torch CPU threads"})
     log_every: int = field(default=10, metadata={"help": "steps between CSV rows"})
     checkpoint_every: int = field(default=100, metadata={"help": "steps between checkpoints"})
-    time_limit_min: float = field(default=0.0, metadata={
-        "help": "stop (with a checkpoint) after this many minutes of training; 0: no limit"})
-    backbone_weights: str | None = field(default=None, metadata={
-        "help": "torchvision-style ResNet state dict to initialise the backbone"})
+    time_limit_min: float = field(
+        default=0.0,
+        metadata={
+            "help": "stop (with a checkpoint) after this many minutes of training; 0: no limit"
+        },
+    )
+    backbone_weights: str | None = field(
+        default=None,
+        metadata={"help": "torchvision-style ResNet state dict to initialise the backbone"},
+    )
     device: str = field(default="cpu", metadata={"help": "torch device"})
 
 
@@ -83,6 +103,7 @@ def build_models(mcfg: ModelConfig) -> tuple[BodyModel, BodyModel]:
 
 def _shape_prior(animal: BodyModel):
     from priors.io import default_shape_prior
+
     try:
         return default_shape_prior(animal.name)
     except (ValueError, KeyError, FileNotFoundError) as err:
@@ -93,8 +114,16 @@ def _shape_prior(animal: BodyModel):
 def build_loss(cfg: TrainConfig, human: BodyModel, animal: BodyModel) -> DeMRLoss:
     """The configured :class:`DeMRLoss` with the shipped priors of the two models."""
     from priors.joint_limits import joint_limits_for_model
-    return DeMRLoss(cfg.loss, human, animal, cfg.model.class_names, _shape_prior(animal),
-                    joint_limits_for_model(human), joint_limits_for_model(animal))
+
+    return DeMRLoss(
+        cfg.loss,
+        human,
+        animal,
+        cfg.model.class_names,
+        _shape_prior(animal),
+        joint_limits_for_model(human),
+        joint_limits_for_model(animal),
+    )
 
 
 # ----------------------------------------------------------------------------- checkpoints
@@ -108,8 +137,9 @@ def load_checkpoint(path: str | Path) -> dict:
     return torch.load(Path(path), map_location="cpu", weights_only=False)
 
 
-def load_regressor(path: str | Path, device: str = "cpu"
-                   ) -> tuple[DeMRNet, ModelConfig, BodyModel, BodyModel]:
+def load_regressor(
+    path: str | Path, device: str = "cpu"
+) -> tuple[DeMRNet, ModelConfig, BodyModel, BodyModel]:
     """Build the network stored in a checkpoint (full or compact) in eval mode, float32."""
     ck = load_checkpoint(path)
     cfg_dict = ck["config"]["model"] if "model" in ck["config"] else ck["config"]
@@ -122,12 +152,12 @@ def load_regressor(path: str | Path, device: str = "cpu"
     return net, mcfg, human, animal
 
 
-def export_compact(src: str | Path, dst: str | Path, fp16: bool = True,
-                   extra: dict | None = None) -> None:
+def export_compact(
+    src: str | Path, dst: str | Path, fp16: bool = True, extra: dict | None = None
+) -> None:
     """Write a small inference checkpoint: resolved config + (fp16) weights (+ ``extra``)."""
     ck = load_checkpoint(src)
-    sd = {k: (v.half() if fp16 and v.is_floating_point() else v)
-          for k, v in ck["model"].items()}
+    sd = {k: (v.half() if fp16 and v.is_floating_point() else v) for k, v in ck["model"].items()}
     obj = {"config": ck["config"], "model": sd, "step": ck["step"], "format": "demr-regressor-1"}
     if extra:
         obj.update(extra)
@@ -144,24 +174,40 @@ def build_datasets(cfg: TrainConfig, human: BodyModel, animal: BodyModel, out_di
             pool = torch.load(cache, weights_only=True)
         else:
             from priors.joint_limits import joint_limits_for_model
+
             t0 = time.time()
             pool = render_synthetic_pool(
-                {"human": human, "quadruped": animal}, cfg.model.class_names,
-                cfg.data.synthetic_size, cfg.model.input_size, cfg.data.mask_size,
-                cfg.data.synthetic_seed, cfg.data.synthetic_human_fraction, _shape_prior(animal),
-                {"human": joint_limits_for_model(human),
-                 "quadruped": joint_limits_for_model(animal)})
-            log.info("rendered %d synthetic samples in %.0f s", cfg.data.synthetic_size,
-                     time.time() - t0)
+                {"human": human, "quadruped": animal},
+                cfg.model.class_names,
+                cfg.data.synthetic_size,
+                cfg.model.input_size,
+                cfg.data.mask_size,
+                cfg.data.synthetic_seed,
+                cfg.data.synthetic_human_fraction,
+                _shape_prior(animal),
+                {
+                    "human": joint_limits_for_model(human),
+                    "quadruped": joint_limits_for_model(animal),
+                },
+            )
+            log.info(
+                "rendered %d synthetic samples in %.0f s", cfg.data.synthetic_size, time.time() - t0
+            )
             atomic_write(cache, lambda p: torch.save(pool, p), suffix=".pt")
         parts.append(SyntheticPool(pool, cfg.data.colour_jitter))
     if cfg.data.annotations:
         from fitting.readers import read_annotations
+
         insts = []
         for a in cfg.data.annotations:
             insts += read_annotations(Path(a), images_dir=cfg.data.images_dir)
-        real = RealCropDataset(insts, cfg.model.class_names, cfg.model.input_size,
-                               cfg.data.mask_size, cfg.data.crop_scale)
+        real = RealCropDataset(
+            insts,
+            cfg.model.class_names,
+            cfg.model.input_size,
+            cfg.data.mask_size,
+            cfg.data.crop_scale,
+        )
         log.info("%d real training crops", len(real))
         if len(real):
             parts.append(real)
@@ -192,11 +238,26 @@ def _plot(rows: list[dict], path: Path) -> None:
         ys = h - pad - (vals[k] - lo) / (hi - lo) * (h - 2 * pad)
         pts = np.stack([xs, ys], 1).astype(np.int32)
         cv2.polylines(img, [pts], False, col, 2 if k == "total" else 1, cv2.LINE_AA)
-        cv2.putText(img, k, (w - pad - 140, pad + 16 * i + 10), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
-                    col, 1, cv2.LINE_AA)
-    cv2.putText(img, f"log10 loss: {lo:.1f} .. {hi:.1f}; steps {int(steps.min())}.."
-                f"{int(steps.max())}", (pad, pad - 15), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
-                (0, 0, 0), 1, cv2.LINE_AA)
+        cv2.putText(
+            img,
+            k,
+            (w - pad - 140, pad + 16 * i + 10),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.45,
+            col,
+            1,
+            cv2.LINE_AA,
+        )
+    cv2.putText(
+        img,
+        f"log10 loss: {lo:.1f} .. {hi:.1f}; steps {int(steps.min())}..{int(steps.max())}",
+        (pad, pad - 15),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.5,
+        (0, 0, 0),
+        1,
+        cv2.LINE_AA,
+    )
     ok, png = cv2.imencode(".png", img)
     if ok:
         atomic_write_bytes(path, png.tobytes())
@@ -261,18 +322,29 @@ def train(cfg: TrainConfig, resume: bool = True) -> Path:
         np.random.set_state(ck["rng"]["numpy"])
         random.setstate(ck["rng"]["python"])
         log.info("resumed from %s at step %d", ck_path, step)
-    log.info("DeMR regressor: %s, %.2fM parameters", cfg.model.backbone,
-             count_parameters(net) / 1e6)
+    log.info(
+        "DeMR regressor: %s, %.2fM parameters", cfg.model.backbone, count_parameters(net) / 1e6
+    )
     data = build_datasets(cfg, human, animal, out_dir)
     n = len(data)
 
     def checkpoint() -> None:
-        save_checkpoint(ck_path, {
-            "config": dataclasses.asdict(cfg), "model": net.state_dict(),
-            "optimizer": opt.state_dict(), "step": step, "history": rows, "elapsed": elapsed,
-            "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(),
-                    "python": random.getstate()},
-        })
+        save_checkpoint(
+            ck_path,
+            {
+                "config": dataclasses.asdict(cfg),
+                "model": net.state_dict(),
+                "optimizer": opt.state_dict(),
+                "step": step,
+                "history": rows,
+                "elapsed": elapsed,
+                "rng": {
+                    "torch": torch.get_rng_state(),
+                    "numpy": np.random.get_state(),
+                    "python": random.getstate(),
+                },
+            },
+        )
         _write_csv(rows, out_dir / "losses.csv")
         _plot(rows, out_dir / "losses.png")
 
@@ -293,8 +365,15 @@ def train(cfg: TrainConfig, resume: bool = True) -> Path:
         step += 1
         elapsed = time.time() - t_start
         if step % cfg.log_every == 0 or step == cfg.steps:
-            rows.append({"step": step, "time_s": round(elapsed, 1), "lr": cfg.lr,
-                         "total": float(total.detach()), **comp})
+            rows.append(
+                {
+                    "step": step,
+                    "time_s": round(elapsed, 1),
+                    "lr": cfg.lr,
+                    "total": float(total.detach()),
+                    **comp,
+                }
+            )
             log.info("step %d  loss %.4f  (%.0f s)", step, float(total.detach()), elapsed)
         out_of_time = cfg.time_limit_min > 0 and elapsed > cfg.time_limit_min * 60
         if step % cfg.checkpoint_every == 0 or step == cfg.steps or out_of_time:
@@ -307,13 +386,28 @@ def train(cfg: TrainConfig, resume: bool = True) -> Path:
     return ck_path
 
 
-def held_out_loader(cfg: ModelConfig, dcfg: DataConfig, human: BodyModel, animal: BodyModel,
-                    n: int = 256, seed: int = 12345, batch_size: int = 32):
+def held_out_loader(
+    cfg: ModelConfig,
+    dcfg: DataConfig,
+    human: BodyModel,
+    animal: BodyModel,
+    n: int = 256,
+    seed: int = 12345,
+    batch_size: int = 32,
+):
     """A loader over ``n`` fresh synthetic samples (a seed not used for training)."""
     from priors.joint_limits import joint_limits_for_model
+
     pool = render_synthetic_pool(
-        {"human": human, "quadruped": animal}, cfg.class_names, n, cfg.input_size,
-        dcfg.mask_size, seed, dcfg.synthetic_human_fraction, _shape_prior(animal),
-        {"human": joint_limits_for_model(human), "quadruped": joint_limits_for_model(animal)})
+        {"human": human, "quadruped": animal},
+        cfg.class_names,
+        n,
+        cfg.input_size,
+        dcfg.mask_size,
+        seed,
+        dcfg.synthetic_human_fraction,
+        _shape_prior(animal),
+        {"human": joint_limits_for_model(human), "quadruped": joint_limits_for_model(animal)},
+    )
     ds = SyntheticPool(pool)
     return DataLoader(Subset(ds, range(len(ds))), batch_size=batch_size, shuffle=False)

@@ -36,21 +36,39 @@ DEFAULT_OUT = REPO / "bodymodels" / "data" / "demr_human.npz"
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help="output .npz")
-    ap.add_argument("--full-resolution", action="store_true",
-                    help="keep Anny's full mesh (13,492 vertices) instead of decimating")
-    ap.add_argument("--seed", type=int, default=BuildConfig.seed,
-                    help="population seed (BuildConfig.seed)")
-    ap.add_argument("--train-samples", type=int, default=BuildConfig.train_samples,
-                    help="bodies for the shape space and regressors")
-    ap.add_argument("--components", type=int, default=BuildConfig.components,
-                    help="shape components kept")
-    ap.add_argument("--target-vertices", type=int, default=BuildConfig.target_vertices,
-                    help="vertices of the decimated mesh")
-    ap.add_argument("--evaluate", type=Path, metavar="NPZ",
-                    help="only evaluate a built file against Anny's forward pass")
+    ap.add_argument(
+        "--full-resolution",
+        action="store_true",
+        help="keep Anny's full mesh (13,492 vertices) instead of decimating",
+    )
+    ap.add_argument(
+        "--seed", type=int, default=BuildConfig.seed, help="population seed (BuildConfig.seed)"
+    )
+    ap.add_argument(
+        "--train-samples",
+        type=int,
+        default=BuildConfig.train_samples,
+        help="bodies for the shape space and regressors",
+    )
+    ap.add_argument(
+        "--components", type=int, default=BuildConfig.components, help="shape components kept"
+    )
+    ap.add_argument(
+        "--target-vertices",
+        type=int,
+        default=BuildConfig.target_vertices,
+        help="vertices of the decimated mesh",
+    )
+    ap.add_argument(
+        "--evaluate",
+        type=Path,
+        metavar="NPZ",
+        help="only evaluate a built file against Anny's forward pass",
+    )
     ap.add_argument("--evaluate-bodies", type=int, default=200)
-    ap.add_argument("--render-docs", type=Path, metavar="DIR",
-                    help="only render docs/human_*.png from --out")
+    ap.add_argument(
+        "--render-docs", type=Path, metavar="DIR", help="only render docs/human_*.png from --out"
+    )
     ap.add_argument("--json", action="store_true", help="print the report as one JSON line")
     args = ap.parse_args(argv)  # fmt: skip
     import torch

@@ -31,16 +31,24 @@ def main(argv: list[str] | None = None) -> int:
     from regressor.model import count_parameters
     from regressor.train import held_out_loader, load_regressor
 
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[1],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("checkpoints", nargs="*", default=[str(DEFAULT_CHECKPOINT)],
-                        help="checkpoints to compare")
-    parser.add_argument("--synthetic", type=int, default=256,
-                        help="held-out synthetic samples (0: none)")
-    parser.add_argument("--synthetic-seed", type=int, default=12345,
-                        help="seed of the held-out synthetic set")
-    parser.add_argument("--annotations", nargs="*", default=[],
-                        help="real annotation files (fitting.readers formats)")
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n")[1], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
+    parser.add_argument(
+        "checkpoints", nargs="*", default=[str(DEFAULT_CHECKPOINT)], help="checkpoints to compare"
+    )
+    parser.add_argument(
+        "--synthetic", type=int, default=256, help="held-out synthetic samples (0: none)"
+    )
+    parser.add_argument(
+        "--synthetic-seed", type=int, default=12345, help="seed of the held-out synthetic set"
+    )
+    parser.add_argument(
+        "--annotations",
+        nargs="*",
+        default=[],
+        help="real annotation files (fitting.readers formats)",
+    )
     parser.add_argument("--images-dir", default=None, help="image folder for --annotations")
     parser.add_argument("--pck-threshold", type=float, default=0.15, help="PCK threshold")
     parser.add_argument("--batch-size", type=int, default=32, help="crops per batch")
@@ -50,11 +58,13 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
     import torch
+
     torch.set_num_threads(args.threads)
 
     instances = []
     if args.annotations:
         from fitting.readers import read_annotations
+
         for a in args.annotations:
             instances += read_annotations(Path(a), images_dir=args.images_dir)
     rows, params, metrics, pools = {}, {}, {}, {}
@@ -64,12 +74,22 @@ def main(argv: list[str] | None = None) -> int:
         params[name] = count_parameters(net)
         for kind in ("synthetic", "real"):
             if kind == "synthetic" and args.synthetic > 0:
-                key = (mcfg.input_size, tuple(mcfg.class_names), mcfg.human_model,
-                       mcfg.quadruped_model)
+                key = (
+                    mcfg.input_size,
+                    tuple(mcfg.class_names),
+                    mcfg.human_model,
+                    mcfg.quadruped_model,
+                )
                 if key not in pools:  # render each held-out set once
-                    pools[key] = held_out_loader(mcfg, DataConfig(), human, animal,
-                                                 n=args.synthetic, seed=args.synthetic_seed,
-                                                 batch_size=args.batch_size)
+                    pools[key] = held_out_loader(
+                        mcfg,
+                        DataConfig(),
+                        human,
+                        animal,
+                        n=args.synthetic,
+                        seed=args.synthetic_seed,
+                        batch_size=args.batch_size,
+                    )
                 loader = pools[key]
             elif kind == "real" and instances:
                 ds = RealCropDataset(instances, mcfg.class_names, mcfg.input_size)

@@ -32,16 +32,23 @@ from regressor.train import TrainConfig, export_compact, train
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[1],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n")[1], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
     add_config_arguments(parser, TrainConfig)
     add_config_file_arguments(parser)
-    parser.add_argument("--no-resume", action="store_true",
-                        help="start afresh even if out_dir holds a checkpoint")
-    parser.add_argument("--export", default=None,
-                        help="also write a compact fp16 inference checkpoint here")
-    parser.add_argument("--evaluate", type=int, default=0,
-                        help="evaluate on this many held-out synthetic samples at the end")
+    parser.add_argument(
+        "--no-resume", action="store_true", help="start afresh even if out_dir holds a checkpoint"
+    )
+    parser.add_argument(
+        "--export", default=None, help="also write a compact fp16 inference checkpoint here"
+    )
+    parser.add_argument(
+        "--evaluate",
+        type=int,
+        default=0,
+        help="evaluate on this many held-out synthetic samples at the end",
+    )
     args, cfg = parse_config(parser, TrainConfig, argv)
     if args.save_config:
         save_config(args.save_config, cfg)
@@ -54,11 +61,14 @@ def main(argv: list[str] | None = None) -> int:
         from regressor.evaluate import evaluate, format_table
         from regressor.model import count_parameters
         from regressor.train import held_out_loader, load_regressor
+
         net, mcfg, human, animal = load_regressor(ck)
         loader = held_out_loader(mcfg, cfg.data, human, animal, n=args.evaluate)
         res = evaluate(net, loader, human, animal)
-        table = format_table({"DeMR (" + cfg.ablation + ")": res},
-                             {"DeMR (" + cfg.ablation + ")": count_parameters(net)})
+        table = format_table(
+            {"DeMR (" + cfg.ablation + ")": res},
+            {"DeMR (" + cfg.ablation + ")": count_parameters(net)},
+        )
         print(table)
         extra["held_out_synthetic"] = res
     if args.export:

@@ -249,9 +249,15 @@ def _full_objective(fitter, obs, out, resolution):
                        p.pose[:, 1:], p.betas, p.transl[:, :2], p.transl[:, 2].log(),
                        p.focal.log())  # fmt: skip
     hw = obs.image_size.double()
-    tg = {"layout": obs.layout, "keypoints": obs.keypoints, "confidence": obs.confidence,
-          "principal": torch.stack([hw[:, 1], hw[:, 0]], -1) / 2,
-          "scale": obs.bbox[:, 2:].max(-1).values, "class_index": None, "class_probs": None}
+    tg = {
+        "layout": obs.layout,
+        "keypoints": obs.keypoints,
+        "confidence": obs.confidence,
+        "principal": torch.stack([hw[:, 1], hw[:, 0]], -1) / 2,
+        "scale": obs.bbox[:, 2:].max(-1).values,
+        "class_index": None,
+        "class_probs": None,
+    }
     grid = make_crop_grid(obs.bbox, obs.masks, resolution, torch.float64)  # fmt: skip
     ones = torch.ones_like(obs.confidence)
     with torch.no_grad():

@@ -25,13 +25,20 @@ from fitting.pseudolabel.shards import MANIFEST, ShardStore
 from priors.build import read_shape_table
 from tests.conftest import fast_fit_config
 
-FAST_FIT = fast_fit_config(20, 30, yaw_hypotheses=4, select_iterations=10,
-                           silhouette_iterations=10, mimic_iterations=0)
+FAST_FIT = fast_fit_config(
+    20, 30, yaw_hypotheses=4, select_iterations=10, silhouette_iterations=10, mimic_iterations=0
+)
 
 
 def fast_cfg(**kw) -> PseudoLabelConfig:
-    kw = {"fit": FAST_FIT, "quadruped_model": "builtin_quadruped", "batch_size": 3,
-          "shard_size": 4, "report_samples": 2, **kw}
+    kw = {
+        "fit": FAST_FIT,
+        "quadruped_model": "builtin_quadruped",
+        "batch_size": 3,
+        "shard_size": 4,
+        "report_samples": 2,
+        **kw,
+    }
     return PseudoLabelConfig(**kw)
 
 
@@ -76,10 +83,21 @@ def base_run(dogs, tmp_path_factory):
 
 # ---------------------------------------------------------------------- quality
 def test_decide_thresholds_and_reasons():
-    th = QualityThresholds(max_kp_err_norm=0.05, min_iou=0.6, max_shape_energy=10.0,
-                           min_visible_keypoints=8, max_disagreement=0.1)
-    good = {"kp_err_norm": 0.02, "iou": 0.8, "shape_energy": 3.0, "visible_keypoints": 12,
-            "has_mask": True, "disagreement": math.nan}
+    th = QualityThresholds(
+        max_kp_err_norm=0.05,
+        min_iou=0.6,
+        max_shape_energy=10.0,
+        min_visible_keypoints=8,
+        max_disagreement=0.1,
+    )
+    good = {
+        "kp_err_norm": 0.02,
+        "iou": 0.8,
+        "shape_energy": 3.0,
+        "visible_keypoints": 12,
+        "has_mask": True,
+        "disagreement": math.nan,
+    }
     assert decide("ok", "", good, 20, th) == (True, "")
     acc, why = decide("ok", "", {**good, "kp_err_norm": 0.08, "iou": 0.3}, 20, th)
     assert not acc and why == "kp_err_norm 0.08 > 0.05; iou 0.3 < 0.6"
@@ -88,8 +106,10 @@ def test_decide_thresholds_and_reasons():
     assert not decide("ok", "", {**good, "disagreement": 0.2}, 20, th)[0]
     # IoU is only checked where a mask exists
     assert decide("ok", "", {**good, "iou": math.nan, "has_mask": False}, 20, th)[0]
-    assert decide("failed", "only 2 keypoints", good, 20, th) == (False,
-                                                                  "fit failed: only 2 keypoints")
+    assert decide("failed", "only 2 keypoints", good, 20, th) == (
+        False,
+        "fit failed: only 2 keypoints",
+    )
     # default shape limit: chi-square 0.999 quantile with S dof
     th2 = QualityThresholds()
     lim = shape_energy_limit(20)
@@ -105,23 +125,41 @@ def test_decide_thresholds_and_reasons():
 
 # ---------------------------------------------------------------------- protocol
 def _row(iid: str, s: int = 3) -> dict:
-    rec = {"id": iid, "status": "ok", "accepted": True, "reason": "", "body_class": "quadruped",
-           "family": "dog", "model_name": "m", "layout": "stanford_extra24", "image": "x.png",
-           "kp_err_norm": 0.01}
+    rec = {
+        "id": iid,
+        "status": "ok",
+        "accepted": True,
+        "reason": "",
+        "body_class": "quadruped",
+        "family": "dog",
+        "model_name": "m",
+        "layout": "stanford_extra24",
+        "image": "x.png",
+        "kp_err_norm": 0.01,
+    }
     k = 24
-    arrays = {"betas": np.full(s, float(len(iid))), "pose": np.zeros((5, 3)),
-              "transl": np.zeros(3), "focal": np.array(100.0), "keypoints_2d": np.zeros((k, 2)),
-              "keypoints": np.zeros((k, 2)), "confidence": np.ones(k),
-              "image_size": np.array([10, 10]), "bbox": np.zeros(4),
-              "init_keypoints_2d": np.full((k, 2), np.nan)}
+    arrays = {
+        "betas": np.full(s, float(len(iid))),
+        "pose": np.zeros((5, 3)),
+        "transl": np.zeros(3),
+        "focal": np.array(100.0),
+        "keypoints_2d": np.zeros((k, 2)),
+        "keypoints": np.zeros((k, 2)),
+        "confidence": np.ones(k),
+        "image_size": np.array([10, 10]),
+        "bbox": np.zeros(4),
+        "init_keypoints_2d": np.full((k, 2), np.nan),
+    }
     return {"record": rec, "arrays": arrays}
 
 
 def test_recovery_drops_torn_orphan_missing_and_duplicate(tmp_path):
     st = ShardStore(tmp_path)
     assert st.open() == {}
-    st.commit([_row("a"), _row("b")], [{"id": "f", "status": "failed", "accepted": False,
-                                         "reason": "fit failed"}])
+    st.commit(
+        [_row("a"), _row("b")],
+        [{"id": "f", "status": "failed", "accepted": False, "reason": "fit failed"}],
+    )
     st.commit([_row("c"), _row("d")], [])
     st.commit([_row("e")], [])
     st.close()
@@ -166,8 +204,18 @@ def test_pseudo_label_outputs_resume_and_export(dogs, tmp_path):
     recs = read_manifest(out)
     assert sorted(r["id"] for r in recs) == [f"dog{k:03d}" for k in range(5)]
     for r in recs:
-        assert {"id", "status", "accepted", "reason", "shard", "kp_err_norm", "iou",
-                "shape_energy", "shape_mahalanobis", "disagreement"} <= set(r)
+        assert {
+            "id",
+            "status",
+            "accepted",
+            "reason",
+            "shard",
+            "kp_err_norm",
+            "iou",
+            "shape_energy",
+            "shape_mahalanobis",
+            "disagreement",
+        } <= set(r)
         assert r["disagreement"] is None  # NaN: no initializer
         if r["status"] == "ok":
             assert (out / r["shard"]).is_file()
@@ -208,8 +256,9 @@ def test_deterministic_given_seed(dogs, base_run, tmp_path):
     pseudo_label(ann, tmp_path / "b", imgs, fast_cfg(), progress=False, report=False)
     la, lb = load_labels(base_run, False), load_labels(tmp_path / "b", False)
     ma, mb = read_manifest(base_run), read_manifest(tmp_path / "b")
-    assert [(r["id"], r["accepted"], r["reason"]) for r in ma] == \
-        [(r["id"], r["accepted"], r["reason"]) for r in mb]
+    assert [(r["id"], r["accepted"], r["reason"]) for r in ma] == [
+        (r["id"], r["accepted"], r["reason"]) for r in mb
+    ]
     assert la["id"].tolist() == lb["id"].tolist()
     for k in ("betas", "pose", "transl", "focal", "keypoints_2d"):
         np.testing.assert_array_equal(la[k], lb[k])
@@ -229,8 +278,10 @@ class _FromLabels:
             if k is None or int(inst.id[-1]) % 2:
                 out.append(None)
                 continue
-            t = {f: torch.as_tensor(self.lab[f][k], dtype=torch.float64)
-                 for f in ("betas", "pose", "transl", "focal")}
+            t = {
+                f: torch.as_tensor(self.lab[f][k], dtype=torch.float64)
+                for f in ("betas", "pose", "transl", "focal")
+            }
             out.append(BodyParams(**t))
         return out
 
@@ -238,8 +289,9 @@ class _FromLabels:
 def test_initializer_sets_disagreement(dogs, base_run, tmp_path):
     ann, imgs = dogs
     init = _FromLabels(load_labels(base_run, False))
-    s = pseudo_label(ann, tmp_path / "b", imgs, fast_cfg(), init_fn=init, progress=False,
-                     report=False)
+    s = pseudo_label(
+        ann, tmp_path / "b", imgs, fast_cfg(), init_fn=init, progress=False, report=False
+    )
     recs = {r["id"]: r for r in read_manifest(tmp_path / "b") if r["status"] == "ok"}
     for iid, r in recs.items():
         if int(iid[-1]) % 2 == 0:
@@ -255,8 +307,7 @@ def test_initializer_sets_disagreement(dogs, base_run, tmp_path):
 
 def test_keypoint_only_ignores_masks(dogs, tmp_path):
     ann, imgs = dogs
-    pseudo_label(ann, tmp_path / "o", imgs, fast_cfg(use_masks=False), progress=False,
-                 report=False)
+    pseudo_label(ann, tmp_path / "o", imgs, fast_cfg(use_masks=False), progress=False, report=False)
     recs = read_manifest(tmp_path / "o")
     assert all(not r["has_mask"] and r["iou"] is None for r in recs)
 

@@ -25,12 +25,26 @@ from tests.test_pseudolabel import FAST_FIT, fast_cfg, make_dog_collection
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "scripts" / "pseudo_label.py"
-FAST_ARGS = ["--quadruped-model", "builtin_quadruped", "--fit-yaw-hypotheses", "4",
-             "--fit-quadruped-rigid-iterations", "20", "--fit-select-iterations", "10",
-             "--fit-quadruped-pose-iterations", "30", "--fit-silhouette-iterations", "10",
-             "--fit-mimic-iterations", "0",
-             "--init", "keypoints",  # the in-process baseline has no learned start either
-             "--no-progress", "--no-report"]
+FAST_ARGS = [
+    "--quadruped-model",
+    "builtin_quadruped",
+    "--fit-yaw-hypotheses",
+    "4",
+    "--fit-quadruped-rigid-iterations",
+    "20",
+    "--fit-select-iterations",
+    "10",
+    "--fit-quadruped-pose-iterations",
+    "30",
+    "--fit-silhouette-iterations",
+    "10",
+    "--fit-mimic-iterations",
+    "0",
+    "--init",
+    "keypoints",  # the in-process baseline has no learned start either
+    "--no-progress",
+    "--no-report",
+]
 
 
 @pytest.fixture(scope="module")
@@ -109,8 +123,20 @@ def _alive(pid: int) -> bool:
 def test_sigkill_and_restart_lose_and_duplicate_nothing(dogs, tmp_path):
     ann, imgs = dogs
     out = tmp_path / "out"
-    cmd = [sys.executable, str(SCRIPT), str(ann), "--out", str(out), "--images", str(imgs),
-           "--batch-size", "1", "--shard-size", "1", *FAST_ARGS]
+    cmd = [
+        sys.executable,
+        str(SCRIPT),
+        str(ann),
+        "--out",
+        str(out),
+        "--images",
+        str(imgs),
+        "--batch-size",
+        "1",
+        "--shard-size",
+        "1",
+        *FAST_ARGS,
+    ]
     _run_until(cmd, out, 1)
     n1 = _lines(out)
     assert 1 <= n1 <= 3
@@ -125,8 +151,22 @@ def test_sigkill_and_restart_lose_and_duplicate_nothing(dogs, tmp_path):
 def test_two_workers_match_in_process_and_survive_kill(dogs, baseline, tmp_path):
     ann, imgs = dogs
     out = tmp_path / "workers"
-    cmd = [sys.executable, str(SCRIPT), str(ann), "--out", str(out), "--images", str(imgs),
-           "--batch-size", "2", "--shard-size", "2", "--workers", "2", *FAST_ARGS]
+    cmd = [
+        sys.executable,
+        str(SCRIPT),
+        str(ann),
+        "--out",
+        str(out),
+        "--images",
+        str(imgs),
+        "--batch-size",
+        "2",
+        "--shard-size",
+        "2",
+        "--workers",
+        "2",
+        *FAST_ARGS,
+    ]
     children = _run_until(cmd, out, 1)
     assert children, "worker processes were started"
     t0 = time.monotonic()
@@ -155,9 +195,25 @@ def test_ray_missing_gives_clear_error(dogs, tmp_path, monkeypatch):
     (fake / "ray").mkdir(parents=True)
     (fake / "ray" / "__init__.py").write_text("raise ImportError('blocked for the test')\n")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(fake), str(ROOT)])}
-    r = subprocess.run([sys.executable, str(SCRIPT), str(ann), "--out", str(tmp_path / "c"),
-                        "--images", str(imgs), "--engine", "ray", *FAST_ARGS], cwd=ROOT,
-                       capture_output=True, text=True, timeout=120, env=env)
+    r = subprocess.run(
+        [
+            sys.executable,
+            str(SCRIPT),
+            str(ann),
+            "--out",
+            str(tmp_path / "c"),
+            "--images",
+            str(imgs),
+            "--engine",
+            "ray",
+            *FAST_ARGS,
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+    )
     assert r.returncode == 3 and "not installed" in r.stderr, r.stderr
 
 
@@ -203,8 +259,14 @@ def local_ray():
 def test_ray_engine_streams_into_the_same_shards(dogs, baseline, local_ray, tmp_path):
     ann, imgs = dogs
     out = tmp_path / "ray"
-    s = pseudo_label(ann, out, imgs, fast_cfg(engine="ray", workers=2, batch_size=2),
-                     progress=False, report=False)
+    s = pseudo_label(
+        ann,
+        out,
+        imgs,
+        fast_cfg(engine="ray", workers=2, batch_size=2),
+        progress=False,
+        report=False,
+    )
     assert s.fitted == 6
     _check_complete(out, IDS)
     a, b = baseline, load_labels(out, False)
@@ -216,32 +278,74 @@ def test_cli_contract(dogs, tmp_path):
     ann, imgs = dogs
     out = tmp_path / "cli"
     cfg = tmp_path / "cfg.json"
-    r = subprocess.run([sys.executable, str(SCRIPT), "--save-config", str(cfg), "--workers", "3",
-                        "--quality-max-kp-err-norm", "0.07"], cwd=ROOT, capture_output=True,
-                       text=True, timeout=120)
+    r = subprocess.run(
+        [
+            sys.executable,
+            str(SCRIPT),
+            "--save-config",
+            str(cfg),
+            "--workers",
+            "3",
+            "--quality-max-kp-err-norm",
+            "0.07",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     saved = json.loads(cfg.read_text())
     assert saved["workers"] == 3 and saved["quality"]["max_kp_err_norm"] == 0.07
-    r = subprocess.run([sys.executable, str(SCRIPT), str(ann), "--out", str(out), "--images",
-                        str(imgs), "--export-priors", str(tmp_path / "t.npz"), *FAST_ARGS[:-1]],
-                       cwd=ROOT, capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [
+            sys.executable,
+            str(SCRIPT),
+            str(ann),
+            "--out",
+            str(out),
+            "--images",
+            str(imgs),
+            "--export-priors",
+            str(tmp_path / "t.npz"),
+            *FAST_ARGS[:-1],
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     assert "accepted" in r.stdout
     assert (out / "report.json").is_file() and (tmp_path / "t.npz").is_file()
-    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "build_priors.py"), "table",
-                        str(tmp_path / "t.npz"), "--out", str(tmp_path / "prior.npz"),
-                        "--n-folds", "0"], cwd=ROOT, capture_output=True, text=True,
-                       timeout=120)
+    r = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "scripts" / "build_priors.py"),
+            "table",
+            str(tmp_path / "t.npz"),
+            "--out",
+            str(tmp_path / "prior.npz"),
+            "--n-folds",
+            "0",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "prior.npz").is_file()
 
 
 def test_real_stanford_extra_sample(tmp_path):
     ann = shared_path("data", "stanford_extra_sample", "StanfordExtra_sample_dev.json")
-    s = pseudo_label(ann, tmp_path / "se",
-                     cfg=PseudoLabelConfig(fit=FAST_FIT, quadruped_model="builtin_quadruped",
-                                           batch_size=12),
-                     progress=False)
+    s = pseudo_label(
+        ann,
+        tmp_path / "se",
+        cfg=PseudoLabelConfig(fit=FAST_FIT, quadruped_model="builtin_quadruped", batch_size=12),
+        progress=False,
+    )
     assert s.instances == 12 and s.failed == 0
     # the fast schedule still gives usable dog labels for a good part of the sample
     assert s.accepted >= 3

@@ -14,7 +14,7 @@ def test_sparse_refit_matches_dense_and_keeps_affine_sum():
     vw = np.zeros((17, 60))
     for k in range(17):  # smooth dense weights around a random centre vertex
         c = d.v_template[rng.integers(0, 60)]
-        w = np.exp(-np.linalg.norm(d.v_template - c, axis=1) ** 2 / 0.02)
+        w = np.exp(-(np.linalg.norm(d.v_template - c, axis=1) ** 2) / 0.02)
         vw[k] = w / w.sum()
     d.keypoint_regressors = {"coco17": (np.zeros((17, 5)), vw.copy())}
     dense = BodyModel(d, torch.float64)

@@ -44,8 +44,14 @@ def _rot(angle: float, axis: tuple[float, float, float]) -> np.ndarray:
     return trimesh.transformations.rotation_matrix(angle, axis)[:3, :3]
 
 
-def _view(mesh: trimesh.Trimesh, size: int, dist: float = 4.0, focal: float | None = None,
-          rot: np.ndarray | None = None, dtype=torch.float64):
+def _view(
+    mesh: trimesh.Trimesh,
+    size: int,
+    dist: float = 4.0,
+    focal: float | None = None,
+    rot: np.ndarray | None = None,
+    dtype=torch.float64,
+):
     """Camera-frame vertices (1, V, 3), pixels (1, V, 2), depth (1, V), faces (F, 3)."""
     v = np.asarray(mesh.vertices, dtype=np.float64)
     if rot is not None:
@@ -105,8 +111,9 @@ def test_rasterize_hard_matches_slow_reference():
         faces = rng.integers(0, n_v, size=(n_f, 3))
         faces[0] = [0, 0, 1]  # degenerate
         ref_idx, ref_z = _slow_reference(vpx, depth, faces, h, w)
-        idx, z = rasterize_hard(torch.tensor(vpx)[None], torch.tensor(depth)[None],
-                                torch.tensor(faces), (h, w))
+        idx, z = rasterize_hard(
+            torch.tensor(vpx)[None], torch.tensor(depth)[None], torch.tensor(faces), (h, w)
+        )
         assert (ref_idx >= 0).sum() > 20
         np.testing.assert_array_equal(idx[0].numpy(), ref_idx)
         np.testing.assert_allclose(z[0].numpy(), ref_z, rtol=1e-9, atol=1e-12)
@@ -153,8 +160,9 @@ def test_soft_matches_hard_at_small_sigma(name):
         "two_spheres": _two_spheres(),
     }
     size = 192
-    _, vpx, depth, faces = _view(meshes[name], size, rot=_rot(1.0, (1, 0.2, 0)),
-                                 dtype=torch.float32)
+    _, vpx, depth, faces = _view(
+        meshes[name], size, rot=_rot(1.0, (1, 0.2, 0)), dtype=torch.float32
+    )
     hard = (rasterize_hard(vpx, depth, faces, (size, size))[0] >= 0).float()
     soft = soft_silhouette(vpx, faces, (size, size), sigma=0.25)
     assert soft.shape == (1, size, size) and soft.dtype == torch.float32
@@ -169,8 +177,10 @@ def test_soft_interior_and_exterior_are_hard():
     """Away from the outline the soft silhouette is exactly 0/1: occluded folds (the small
     sphere in front, the torus hole's hidden rim) do not dim the interior."""
     size, sigma, band = 128, 1.5, 4.0
-    for mesh, rot in ((_two_spheres(), None),
-                      (trimesh.creation.torus(1.0, 0.35), _rot(1.2, (1, 0, 0)))):
+    for mesh, rot in (
+        (_two_spheres(), None),
+        (trimesh.creation.torus(1.0, 0.35), _rot(1.2, (1, 0, 0))),
+    ):
         _, vpx, depth, faces = _view(mesh, size, rot=rot)
         hard = (rasterize_hard(vpx, depth, faces, (size, size))[0] >= 0)[0].numpy()
         soft = soft_silhouette(vpx, faces, (size, size), sigma=sigma, band_sigmas=band)[0]
@@ -199,8 +209,9 @@ def test_loss_gradient_matches_finite_differences_of_translation():
     mesh = trimesh.creation.torus(1.0, 0.4, major_sections=32, minor_sections=16)
     size = 64
     _, vpx, _, faces = _view(mesh, size, rot=_rot(0.9, (1, 0, 0)))
-    target = (coverage_mask(vpx + torch.tensor([2.3, -1.7], dtype=torch.float64), faces,
-                            (size, size))).double()
+    target = (
+        coverage_mask(vpx + torch.tensor([2.3, -1.7], dtype=torch.float64), faces, (size, size))
+    ).double()
 
     def loss_of(t):
         s = soft_silhouette(vpx + t, faces, (size, size), sigma=2.0)

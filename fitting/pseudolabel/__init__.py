@@ -90,10 +90,15 @@ def _batches(todo: list[Instance], size: int) -> Iterator[list[Instance]]:
             yield group[s : s + size]
 
 
-def pseudo_label(annotations: str | Path, out_dir: str | Path,
-                 images_dir: str | Path | None = None, cfg: PseudoLabelConfig | None = None,
-                 init_fn: InitFn | None = None, progress: bool = True,
-                 report: bool = True) -> PseudoLabelSummary:
+def pseudo_label(
+    annotations: str | Path,
+    out_dir: str | Path,
+    images_dir: str | Path | None = None,
+    cfg: PseudoLabelConfig | None = None,
+    init_fn: InitFn | None = None,
+    progress: bool = True,
+    report: bool = True,
+) -> PseudoLabelSummary:
     """Pseudo-label every instance of an annotation file (or folder) into ``out_dir``.
 
     Args:
@@ -116,8 +121,12 @@ def pseudo_label(annotations: str | Path, out_dir: str | Path,
     out.mkdir(parents=True, exist_ok=True)
     save_config(out / "config.json", cfg)
     insts, failures = read_annotations(
-        annotations, images_dir, layout=cfg.layout, class_override=cfg.class_override,
-        errors="collect", default_family=cfg.default_family,
+        annotations,
+        images_dir,
+        layout=cfg.layout,
+        class_override=cfg.class_override,
+        errors="collect",
+        default_family=cfg.default_family,
     )
     unique: dict[str, Instance] = {}
     for inst in insts:
@@ -135,8 +144,13 @@ def pseudo_label(annotations: str | Path, out_dir: str | Path,
             store.forget(retry)
             done = store.records
     todo = [inst for iid, inst in unique.items() if iid not in done]
-    log.info("%d instances (%d finished earlier, %d unreadable records), %d to fit",
-             len(unique), len(unique) - len(todo), len(failures), len(todo))
+    log.info(
+        "%d instances (%d finished earlier, %d unreadable records), %d to fit",
+        len(unique),
+        len(unique) - len(todo),
+        len(failures),
+        len(todo),
+    )
     engine = None
     bar = None
     try:
@@ -145,8 +159,13 @@ def pseudo_label(annotations: str | Path, out_dir: str | Path,
             if progress:
                 from tqdm import tqdm
 
-                bar = tqdm(total=len(todo), unit="img", desc="pseudo-labelling",
-                           dynamic_ncols=True, smoothing=0.1)
+                bar = tqdm(
+                    total=len(todo),
+                    unit="img",
+                    desc="pseudo-labelling",
+                    dynamic_ncols=True,
+                    smoothing=0.1,
+                )
             _stream(engine.map(_batches(todo, cfg.batch_size)), store, cfg, bar)
     finally:
         if bar is not None:
@@ -162,8 +181,9 @@ def pseudo_label(annotations: str | Path, out_dir: str | Path,
         rep = write_report(out, cfg, [str(f) for f in failures])
     ok = [r for r in recs if r.get("status") == "ok"]
     acc = sum(1 for r in ok if r.get("accepted"))
-    return PseudoLabelSummary(len(unique), len(todo), acc, len(ok) - acc, len(recs) - len(ok),
-                              len(failures), rep)
+    return PseudoLabelSummary(
+        len(unique), len(todo), acc, len(ok) - acc, len(recs) - len(ok), len(failures), rep
+    )
 
 
 def _stream(results, store: ShardStore, cfg: PseudoLabelConfig, bar) -> None:

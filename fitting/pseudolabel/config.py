@@ -20,69 +20,131 @@ ENGINES = ("local", "ray")
 class QualityThresholds:
     """Accept/reject thresholds of a pseudo-label (all must hold to accept)."""
 
-    max_kp_err_norm: float = field(default=0.05, metadata={
-        "help": "largest mean keypoint error of the fit divided by the instance's bbox size "
-                "(longer side)"})
-    min_iou: float = field(default=0.6, metadata={
-        "help": "smallest silhouette IoU of the fitted mesh against the mask (only instances "
-                "with a mask)"})
-    max_shape_energy: float | None = field(default=None, metadata={
-        "help": "largest squared Mahalanobis distance of the betas from their class (a mixture "
-                "prior's moment-matched Gaussian: quality field shape_mahalanobis); unset: the "
-                "chi-square 0.999 quantile with S (number of betas) degrees of freedom"})
-    min_visible_keypoints: int = field(default=8, metadata={
-        "help": "fewest labelled keypoints the fit used"})
-    max_disagreement: float | None = field(default=None, metadata={
-        "help": "largest regressor-fit disagreement (mean distance of their projected "
-                "keypoints / bbox size); unset: not checked (NaN without an initializer)"})
+    max_kp_err_norm: float = field(
+        default=0.05,
+        metadata={
+            "help": "largest mean keypoint error of the fit divided by the instance's bbox size "
+            "(longer side)"
+        },
+    )
+    min_iou: float = field(
+        default=0.6,
+        metadata={
+            "help": "smallest silhouette IoU of the fitted mesh against the mask (only instances "
+            "with a mask)"
+        },
+    )
+    max_shape_energy: float | None = field(
+        default=None,
+        metadata={
+            "help": "largest squared Mahalanobis distance of the betas from their class (a mixture "
+            "prior's moment-matched Gaussian: quality field shape_mahalanobis); unset: the "
+            "chi-square 0.999 quantile with S (number of betas) degrees of freedom"
+        },
+    )
+    min_visible_keypoints: int = field(
+        default=8, metadata={"help": "fewest labelled keypoints the fit used"}
+    )
+    max_disagreement: float | None = field(
+        default=None,
+        metadata={
+            "help": "largest regressor-fit disagreement (mean distance of their projected "
+            "keypoints / bbox size); unset: not checked (NaN without an initializer)"
+        },
+    )
 
 
 @dataclass
 class PseudoLabelConfig:
     """Options of a pseudo-labelling run."""
 
-    human_model: str = field(default="human", metadata={
-        "help": "human model: a file path, 'smpl', 'human' or 'builtin_human'"})
-    quadruped_model: str = field(default="quadruped", metadata={
-        "help": "quadruped model: a file path, 'smal', 'quadruped' or 'builtin_quadruped'"})
-    human_shape_prior: str | None = field(default=None, metadata={
-        "help": "shape prior file for the human model (as scripts/fit.py's)"})
-    human_pose_prior: str | None = field(default=None, metadata={
-        "help": "pose prior file for the human model (as scripts/fit.py's)"})
-    quadruped_shape_prior: str | None = field(default=None, metadata={
-        "help": "shape prior file for the quadruped model (as scripts/fit.py's)"})
-    quadruped_pose_prior: str | None = field(default=None, metadata={
-        "help": "pose prior file for the quadruped model, e.g. an ear prior from "
-                "scripts/build_priors.py part-pose (as scripts/fit.py's)"})
-    layout: str | None = field(default=None, metadata={
-        "help": "keypoint layout of the annotations when it cannot be recognised"})
-    class_override: str | None = field(default=None, metadata={
-        "help": "class of every instance (person, dog, horse, cow, cat, ...)"})
-    default_family: str = field(default="dog", metadata={
-        "help": "family for animals of unknown species"})
-    init: str = field(default="regressor", metadata={
-        "help": "initialisation: 'regressor' (the shipped DeMR regressor competes with the yaw "
-                "hypotheses and gives the regressor-fit disagreement) or 'keypoints'"})
-    engine: str = field(default="local", metadata={
-        "help": "'local' (in-process or --workers processes) or 'ray' (Ray actors)"})
-    address: str | None = field(default=None, metadata={
-        "help": "Ray cluster address for --engine ray (unset: RAY_ADDRESS or a new local "
-                "instance)"})
-    workers: int = field(default=1, metadata={
-        "help": "worker processes (local) or Ray actors (ray; 0: one per cluster CPU); "
-                "1 with the local engine fits in this process"})
+    human_model: str = field(
+        default="human",
+        metadata={"help": "human model: a file path, 'smpl', 'human' or 'builtin_human'"},
+    )
+    quadruped_model: str = field(
+        default="quadruped",
+        metadata={
+            "help": "quadruped model: a file path, 'smal', 'quadruped' or 'builtin_quadruped'"
+        },
+    )
+    human_shape_prior: str | None = field(
+        default=None,
+        metadata={"help": "shape prior file for the human model (as scripts/fit.py's)"},
+    )
+    human_pose_prior: str | None = field(
+        default=None, metadata={"help": "pose prior file for the human model (as scripts/fit.py's)"}
+    )
+    quadruped_shape_prior: str | None = field(
+        default=None,
+        metadata={"help": "shape prior file for the quadruped model (as scripts/fit.py's)"},
+    )
+    quadruped_pose_prior: str | None = field(
+        default=None,
+        metadata={
+            "help": "pose prior file for the quadruped model, e.g. an ear prior from "
+            "scripts/build_priors.py part-pose (as scripts/fit.py's)"
+        },
+    )
+    layout: str | None = field(
+        default=None,
+        metadata={"help": "keypoint layout of the annotations when it cannot be recognised"},
+    )
+    class_override: str | None = field(
+        default=None,
+        metadata={"help": "class of every instance (person, dog, horse, cow, cat, ...)"},
+    )
+    default_family: str = field(
+        default="dog", metadata={"help": "family for animals of unknown species"}
+    )
+    init: str = field(
+        default="regressor",
+        metadata={
+            "help": "initialisation: 'regressor' (the shipped DeMR regressor competes with the yaw "
+            "hypotheses and gives the regressor-fit disagreement) or 'keypoints'"
+        },
+    )
+    engine: str = field(
+        default="local",
+        metadata={"help": "'local' (in-process or --workers processes) or 'ray' (Ray actors)"},
+    )
+    address: str | None = field(
+        default=None,
+        metadata={
+            "help": "Ray cluster address for --engine ray (unset: RAY_ADDRESS or a new local "
+            "instance)"
+        },
+    )
+    workers: int = field(
+        default=1,
+        metadata={
+            "help": "worker processes (local) or Ray actors (ray; 0: one per cluster CPU); "
+            "1 with the local engine fits in this process"
+        },
+    )
     batch_size: int = field(default=16, metadata={"help": "instances fitted together"})
-    shard_size: int = field(default=256, metadata={
-        "help": "labels per shard file (a crash loses at most the unwritten ones, which are "
-                "refitted on restart)"})
-    threads: int = field(default=0, metadata={
-        "help": "torch CPU threads of an in-process run (0: torch's default; workers use 1)"})
-    use_masks: bool = field(default=True, metadata={
-        "help": "use the annotations' silhouettes (fit term and IoU check)"})
-    retry_failed: bool = field(default=False, metadata={
-        "help": "on restart, refit instances whose fit failed earlier"})
-    report_samples: int = field(default=12, metadata={
-        "help": "accepted and rejected overlays each on the contact sheet"})
+    shard_size: int = field(
+        default=256,
+        metadata={
+            "help": "labels per shard file (a crash loses at most the unwritten ones, which are "
+            "refitted on restart)"
+        },
+    )
+    threads: int = field(
+        default=0,
+        metadata={
+            "help": "torch CPU threads of an in-process run (0: torch's default; workers use 1)"
+        },
+    )
+    use_masks: bool = field(
+        default=True, metadata={"help": "use the annotations' silhouettes (fit term and IoU check)"}
+    )
+    retry_failed: bool = field(
+        default=False, metadata={"help": "on restart, refit instances whose fit failed earlier"}
+    )
+    report_samples: int = field(
+        default=12, metadata={"help": "accepted and rejected overlays each on the contact sheet"}
+    )
     quality: QualityThresholds = field(default_factory=QualityThresholds)
     fit: FitConfig = field(default_factory=FitConfig)
 

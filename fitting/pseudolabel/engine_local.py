@@ -51,15 +51,23 @@ def _family(init) -> str | None:
 
 
 def _run_config(cfg: PseudoLabelConfig) -> RunConfig:
-    return RunConfig(human_model=cfg.human_model, quadruped_model=cfg.quadruped_model,
-                     human_shape_prior=cfg.human_shape_prior,
-                     human_pose_prior=cfg.human_pose_prior,
-                     quadruped_shape_prior=cfg.quadruped_shape_prior,
-                     quadruped_pose_prior=cfg.quadruped_pose_prior,
-                     layout=cfg.layout, class_override=cfg.class_override,
-                     default_family=cfg.default_family, batch_size=cfg.batch_size,
-                     threads=cfg.threads, mesh_formats=(), overlays=False, mimic=False,
-                     fit=cfg.fit)
+    return RunConfig(
+        human_model=cfg.human_model,
+        quadruped_model=cfg.quadruped_model,
+        human_shape_prior=cfg.human_shape_prior,
+        human_pose_prior=cfg.human_pose_prior,
+        quadruped_shape_prior=cfg.quadruped_shape_prior,
+        quadruped_pose_prior=cfg.quadruped_pose_prior,
+        layout=cfg.layout,
+        class_override=cfg.class_override,
+        default_family=cfg.default_family,
+        batch_size=cfg.batch_size,
+        threads=cfg.threads,
+        mesh_formats=(),
+        overlays=False,
+        mimic=False,
+        fit=cfg.fit,
+    )
 
 
 def _as_batch1(p: BodyParams) -> BodyParams:
@@ -67,8 +75,12 @@ def _as_batch1(p: BodyParams) -> BodyParams:
         t = torch.as_tensor(t, dtype=torch.float64)
         return t[None] if t.dim() == dims else t
 
-    return BodyParams(b(p.betas, 1), b(p.pose, 2), b(p.transl, 1),
-                      torch.as_tensor(p.focal, dtype=torch.float64).reshape(1))
+    return BodyParams(
+        b(p.betas, 1),
+        b(p.pose, 2),
+        b(p.transl, 1),
+        torch.as_tensor(p.focal, dtype=torch.float64).reshape(1),
+    )
 
 
 class LabelJob(FitJob):
@@ -80,8 +92,9 @@ class LabelJob(FitJob):
         init_fn: optional initializer (see :data:`InitFn`).
     """
 
-    def __init__(self, cfg: PseudoLabelConfig, classes: set[str],
-                 init_fn: InitFn | None = None) -> None:
+    def __init__(
+        self, cfg: PseudoLabelConfig, classes: set[str], init_fn: InitFn | None = None
+    ) -> None:
         super().__init__(_run_config(cfg), Path("."), set(classes))
         self.label_cfg = cfg
         self.init_fn = init_fn
@@ -91,19 +104,22 @@ class LabelJob(FitJob):
 
     def label_batch(self, insts: list[Instance]) -> list[dict]:
         """One row per instance (same order); all of one body class and layout."""
-        torch.manual_seed((self.label_cfg.fit.seed * 1_000_003
-                           + zlib.crc32(insts[0].id.encode())) % (2**63))
+        torch.manual_seed(
+            (self.label_cfg.fit.seed * 1_000_003 + zlib.crc32(insts[0].id.encode())) % (2**63)
+        )
         cls = insts[0].body_class
         rows: list[dict | None] = [None] * len(insts)
         keep, masks = [], {}
         for i, inst in enumerate(insts):
             try:
                 hw = inst.check_image()
-                m = inst.mask.load() if (self.label_cfg.use_masks and inst.mask is not None) \
+                m = (
+                    inst.mask.load()
+                    if (self.label_cfg.use_masks and inst.mask is not None)
                     else None
+                )
                 if m is not None and m.shape != tuple(hw):
-                    raise AnnotationError(f"mask {m.shape} does not match image {hw}",
-                                          inst.source)
+                    raise AnnotationError(f"mask {m.shape} does not match image {hw}", inst.source)
                 masks[i] = m
                 keep.append((i, tuple(int(v) for v in hw)))
             except (AnnotationError, OSError, ValueError) as exc:
@@ -112,8 +128,9 @@ class LabelJob(FitJob):
         if self.init_fn is not None and keep:
             inits = list(self.init_fn([insts[i] for i, _ in keep]))
             if len(inits) != len(keep):
-                raise ValueError(f"initializer returned {len(inits)} results for {len(keep)} "
-                                 "instances")
+                raise ValueError(
+                    f"initializer returned {len(inits)} results for {len(keep)} instances"
+                )
         for with_init in (False, True):
             sel = [k for k in range(len(keep)) if (inits[k] is not None) == with_init]
             if not sel:
@@ -121,13 +138,18 @@ class LabelJob(FitJob):
             sub = [keep[k] for k in sel]
             sub_insts = [insts[i] for i, _ in sub]
             fams = [_family(inits[k]) for k in sel]
-            obs = self.observations(sub_insts, [hw for _, hw in sub], [masks[i] for i, _ in sub],
-                                    fams)
+            obs = self.observations(
+                sub_insts, [hw for _, hw in sub], [masks[i] for i, _ in sub], fams
+            )
             init = None
             if with_init:
                 ps = [_as_batch1(_params(inits[k])) for k in sel]
-                init = BodyParams(*(torch.cat([getattr(p, f) for p in ps])
-                                    for f in ("betas", "pose", "transl", "focal")))
+                init = BodyParams(
+                    *(
+                        torch.cat([getattr(p, f) for p in ps])
+                        for f in ("betas", "pose", "transl", "focal")
+                    )
+                )
             res = self.fitter.fit(obs, cls, init=init, mimic=False)
             init_px = self._project(cls, obs, init) if init is not None else None
             for j, (i, _) in enumerate(sub):
@@ -148,15 +170,25 @@ class LabelJob(FitJob):
         return project_perspective(kp, focal, principal)[0]
 
     def _base(self, inst: Instance, status: str, reason: str) -> dict:
-        return {"id": inst.id, "status": status, "accepted": False, "reason": reason,
-                "body_class": inst.body_class, "family": inst.family,
-                "model_name": self.model_name(inst.body_class), "layout": inst.layout,
-                "image": str(inst.image_path)}
+        return {
+            "id": inst.id,
+            "status": status,
+            "accepted": False,
+            "reason": reason,
+            "body_class": inst.body_class,
+            "family": inst.family,
+            "model_name": self.model_name(inst.body_class),
+            "layout": inst.layout,
+            "image": str(inst.image_path),
+        }
 
     def _row_failed(self, inst: Instance, reason: str) -> dict:
         rec = self._base(inst, "failed", reason)
-        rec.update(has_mask=inst.mask is not None and self.label_cfg.use_masks,
-                   visible_keypoints=int((inst.confidence > 0).sum()), disagreement=math.nan)
+        rec.update(
+            has_mask=inst.mask is not None and self.label_cfg.use_masks,
+            visible_keypoints=int((inst.confidence > 0).sum()),
+            disagreement=math.nan,
+        )
         return {"record": rec, "arrays": None}
 
     def _row(self, inst: Instance, k: int, obs, out, init_px) -> dict:
@@ -164,9 +196,21 @@ class LabelJob(FitJob):
         rec = self._base(inst, q.status, q.reason)
         defined = self.models[inst.body_class].keypoint_defined(obs.layout).bool()
         vis = (obs.confidence[k] > 0) & defined
-        quality = {f: getattr(q, f) for f in ("kp_err_px", "kp_err_norm", "iou", "shape_energy",
-                                             "shape_mahalanobis", "pose_energy", "limit_energy",
-                                             "loss", "iterations", "hypothesis")}
+        quality = {
+            f: getattr(q, f)
+            for f in (
+                "kp_err_px",
+                "kp_err_norm",
+                "iou",
+                "shape_energy",
+                "shape_mahalanobis",
+                "pose_energy",
+                "limit_energy",
+                "loss",
+                "iterations",
+                "hypothesis",
+            )
+        }
         quality["converged"] = float(bool(q.converged))
         quality["has_mask"] = obs.masks[k] is not None
         quality["visible_keypoints"] = int(vis.sum())
@@ -184,12 +228,18 @@ class LabelJob(FitJob):
         if q.status != "ok":
             return {"record": rec, "arrays": None}
         p = out.params
-        arrays = {"betas": p.betas[k].numpy(), "pose": p.pose[k].numpy(),
-                  "transl": p.transl[k].numpy(), "focal": np.array(float(p.focal[k])),
-                  "keypoints_2d": kp2d.numpy(), "keypoints": np.asarray(inst.keypoints),
-                  "confidence": np.asarray(inst.confidence),
-                  "image_size": obs.image_size[k].numpy(), "bbox": obs.bbox[k].numpy(),
-                  "init_keypoints_2d": ipx}
+        arrays = {
+            "betas": p.betas[k].numpy(),
+            "pose": p.pose[k].numpy(),
+            "transl": p.transl[k].numpy(),
+            "focal": np.array(float(p.focal[k])),
+            "keypoints_2d": kp2d.numpy(),
+            "keypoints": np.asarray(inst.keypoints),
+            "confidence": np.asarray(inst.confidence),
+            "image_size": obs.image_size[k].numpy(),
+            "bbox": obs.bbox[k].numpy(),
+            "init_keypoints_2d": ipx,
+        }
         return {"record": rec, "arrays": arrays}
 
 
@@ -204,8 +254,9 @@ def _watch_parent(ppid: int) -> None:
             os._exit(1)
 
 
-def _worker_init(cfg: PseudoLabelConfig, classes: set[str], init_fn: InitFn | None,
-                 ppid: int) -> None:
+def _worker_init(
+    cfg: PseudoLabelConfig, classes: set[str], init_fn: InitFn | None, ppid: int
+) -> None:
     global _WORKER
     torch.set_num_threads(1)
     threading.Thread(target=_watch_parent, args=(ppid,), daemon=True).start()
@@ -230,8 +281,13 @@ class LocalEngine:
         workers: processes (``<= 1``: this process).
     """
 
-    def __init__(self, cfg: PseudoLabelConfig, classes: set[str],
-                 init_fn: InitFn | None = None, workers: int = 1) -> None:
+    def __init__(
+        self,
+        cfg: PseudoLabelConfig,
+        classes: set[str],
+        init_fn: InitFn | None = None,
+        workers: int = 1,
+    ) -> None:
         self.workers = max(1, int(workers))
         self._pool = None
         self._job = None
@@ -239,8 +295,11 @@ class LocalEngine:
             self._job = LabelJob(cfg, classes, init_fn)
         else:
             ctx = mp.get_context("spawn")
-            self._pool = ctx.Pool(self.workers, initializer=_worker_init,
-                                  initargs=(cfg, set(classes), init_fn, os.getpid()))
+            self._pool = ctx.Pool(
+                self.workers,
+                initializer=_worker_init,
+                initargs=(cfg, set(classes), init_fn, os.getpid()),
+            )
 
     def map(self, batches: Iterable[list[Instance]]) -> Iterator[list[dict]]:
         """Rows of each batch, in the order of ``batches`` (at most 2 batches per worker

@@ -33,7 +33,8 @@ def _import_ray():
     except ImportError as exc:
         raise RayUnavailableError(
             "--engine ray needs Ray, which is not installed: pip install 'demr[distributed]' "
-            f"(or 'ray[default]>=2.9'); ({exc})") from None
+            f"(or 'ray[default]>=2.9'); ({exc})"
+        ) from None
     return ray
 
 
@@ -61,8 +62,7 @@ def check_reachable(address: str | None, timeout: float = 5.0) -> None:
 
 
 class _Actor:
-    def __init__(self, cfg: PseudoLabelConfig, classes: set[str],
-                 init_fn: InitFn | None) -> None:
+    def __init__(self, cfg: PseudoLabelConfig, classes: set[str], init_fn: InitFn | None) -> None:
         import torch
 
         torch.set_num_threads(1)
@@ -87,9 +87,14 @@ class RayEngine:
         RayUnavailableError: Ray not installed or the cluster unreachable.
     """
 
-    def __init__(self, cfg: PseudoLabelConfig, classes: set[str],
-                 init_fn: InitFn | None = None, workers: int = 0,
-                 address: str | None = None) -> None:
+    def __init__(
+        self,
+        cfg: PseudoLabelConfig,
+        classes: set[str],
+        init_fn: InitFn | None = None,
+        workers: int = 0,
+        address: str | None = None,
+    ) -> None:
         ray = _import_ray()
         self.ray = ray
         self._started = False
@@ -102,8 +107,11 @@ class RayEngine:
                     f"cannot reach a Ray cluster at {address or 'RAY_ADDRESS/local'}: {exc}"
                 ) from exc
             self._started = True
-        n = int(workers) if workers and workers > 0 else \
-            max(1, int(ray.cluster_resources().get("CPU", 1)))
+        n = (
+            int(workers)
+            if workers and workers > 0
+            else max(1, int(ray.cluster_resources().get("CPU", 1)))
+        )
         actor_cls = ray.remote(num_cpus=1)(_Actor)
         self.actors = [actor_cls.remote(cfg, set(classes), init_fn) for _ in range(n)]
         self.workers = n

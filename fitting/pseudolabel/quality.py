@@ -15,9 +15,22 @@ from fitting.pseudolabel.config import QualityThresholds
 __all__ = ["QUALITY_FIELDS", "decide", "shape_energy_limit"]
 
 #: Per-label quality fields (floats; NaN where unknown) stored in shards and the manifest.
-QUALITY_FIELDS = ("kp_err_px", "kp_err_norm", "iou", "shape_energy", "shape_mahalanobis",
-                  "pose_energy", "limit_energy", "loss", "disagreement", "visible_keypoints",
-                  "iterations", "hypothesis", "converged", "has_mask")
+QUALITY_FIELDS = (
+    "kp_err_px",
+    "kp_err_norm",
+    "iou",
+    "shape_energy",
+    "shape_mahalanobis",
+    "pose_energy",
+    "limit_energy",
+    "loss",
+    "disagreement",
+    "visible_keypoints",
+    "iterations",
+    "hypothesis",
+    "converged",
+    "has_mask",
+)
 
 
 @lru_cache(maxsize=64)
@@ -32,8 +45,9 @@ def _finite(v) -> bool:
     return v is not None and isinstance(v, int | float) and math.isfinite(v)
 
 
-def decide(status: str, fit_reason: str, quality: dict, num_betas: int,
-           th: QualityThresholds) -> tuple[bool, str]:
+def decide(
+    status: str, fit_reason: str, quality: dict, num_betas: int, th: QualityThresholds
+) -> tuple[bool, str]:
     """(accepted, reason) of one label.
 
     Args:
@@ -58,8 +72,9 @@ def decide(status: str, fit_reason: str, quality: dict, num_betas: int,
         iou = quality.get("iou")
         if not _finite(iou) or iou < th.min_iou:
             why.append(f"iou {iou if _finite(iou) else float('nan'):.3g} < {th.min_iou:g}")
-    limit = th.max_shape_energy if th.max_shape_energy is not None \
-        else shape_energy_limit(num_betas)
+    limit = (
+        th.max_shape_energy if th.max_shape_energy is not None else shape_energy_limit(num_betas)
+    )
     # the distance from the class as a whole (chi-square for its members, also with a mixture
     # prior); records without it (a shape prior-less fit, older shards) fall back to the energy
     name, e = "shape_mahalanobis", quality.get("shape_mahalanobis")

@@ -59,19 +59,25 @@ def _reason_tests(reason: str) -> list[str]:
 def _thresholds(cfg: PseudoLabelConfig) -> dict:
     """Threshold line per histogram (the default shape-energy limit depends on S: no line)."""
     th = cfg.quality
-    return {"kp_err_norm": th.max_kp_err_norm, "iou": th.min_iou,
-            "shape_mahalanobis": th.max_shape_energy, "disagreement": th.max_disagreement}
+    return {
+        "kp_err_norm": th.max_kp_err_norm,
+        "iou": th.min_iou,
+        "shape_mahalanobis": th.max_shape_energy,
+        "disagreement": th.max_disagreement,
+    }
 
 
-def write_report(out_dir: str | Path, cfg: PseudoLabelConfig,
-                 unreadable: list[str] | None = None) -> dict:
+def write_report(
+    out_dir: str | Path, cfg: PseudoLabelConfig, unreadable: list[str] | None = None
+) -> dict:
     """Write the three report files into ``out_dir``; returns the ``report.json`` content."""
     out = Path(out_dir)
     recs = read_manifest(out)
     ok = [r for r in recs if r.get("status") == "ok"]
     acc = [r for r in ok if r.get("accepted")]
-    rej_tests = Counter(t for r in recs if not r.get("accepted")
-                        for t in _reason_tests(r.get("reason") or ""))
+    rej_tests = Counter(
+        t for r in recs if not r.get("accepted") for t in _reason_tests(r.get("reason") or "")
+    )
     fams = sorted({r.get("family") or r.get("body_class") or "unknown" for r in recs})
 
     def fam(r):
@@ -80,15 +86,31 @@ def write_report(out_dir: str | Path, cfg: PseudoLabelConfig,
     stats = {}
     for f in ("kp_err_px", *_HIST_FIELDS):
         a = _finite(r.get(f) for r in ok)
-        stats[f] = ({"n": int(a.size), "mean": float(a.mean()), "median": float(np.median(a)),
-                     "p90": float(np.percentile(a, 90))} if a.size else {"n": 0})
+        stats[f] = (
+            {
+                "n": int(a.size),
+                "mean": float(a.mean()),
+                "median": float(np.median(a)),
+                "p90": float(np.percentile(a, 90)),
+            }
+            if a.size
+            else {"n": 0}
+        )
     report = {
-        "instances": len(recs), "ok": len(ok), "failed": len(recs) - len(ok),
-        "accepted": len(acc), "rejected": len(recs) - len(acc),
+        "instances": len(recs),
+        "ok": len(ok),
+        "failed": len(recs) - len(ok),
+        "accepted": len(acc),
+        "rejected": len(recs) - len(acc),
         "accepted_fraction": len(acc) / len(recs) if recs else None,
         "unreadable_records": len(unreadable or []),
-        "per_family": {f: {"instances": sum(1 for r in recs if fam(r) == f),
-                           "accepted": sum(1 for r in acc if fam(r) == f)} for f in fams},
+        "per_family": {
+            f: {
+                "instances": sum(1 for r in recs if fam(r) == f),
+                "accepted": sum(1 for r in acc if fam(r) == f),
+            }
+            for f in fams
+        },
         "rejections_by_test": dict(sorted(rej_tests.items())),
         "quality": stats,
         "thresholds": dataclasses.asdict(cfg.quality),
@@ -113,8 +135,9 @@ def _encode(img_bgr: np.ndarray) -> bytes:
 
 
 # ---------------------------------------------------------------------- histograms
-def draw_histograms(records: list[dict], cfg: PseudoLabelConfig, bins: int = 30,
-                    panel: tuple[int, int] = (260, 420)) -> np.ndarray:
+def draw_histograms(
+    records: list[dict], cfg: PseudoLabelConfig, bins: int = 30, panel: tuple[int, int] = (260, 420)
+) -> np.ndarray:
     """(H,W,3) uint8 BGR picture: one histogram panel per quality field (2x2)."""
     ph, pw = panel
     th = _thresholds(cfg)
@@ -125,11 +148,27 @@ def draw_histograms(records: list[dict], cfg: PseudoLabelConfig, bins: int = 30,
         a_acc = _finite(r.get(f) for r in ok if r.get("accepted"))
         a_rej = _finite(r.get(f) for r in ok if not r.get("accepted"))
         allv = np.concatenate([a_acc, a_rej])
-        cv2.putText(canvas, f"{f} (n={allv.size})", (x0 + 10, y0 + 20),
-                    cv2.FONT_HERSHEY_SIMPLEX, 0.5, _INK, 1, cv2.LINE_AA)
+        cv2.putText(
+            canvas,
+            f"{f} (n={allv.size})",
+            (x0 + 10, y0 + 20),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.5,
+            _INK,
+            1,
+            cv2.LINE_AA,
+        )
         if allv.size == 0:
-            cv2.putText(canvas, "no values", (x0 + 10, y0 + ph // 2), cv2.FONT_HERSHEY_SIMPLEX,
-                        0.5, _INK, 1, cv2.LINE_AA)
+            cv2.putText(
+                canvas,
+                "no values",
+                (x0 + 10, y0 + ph // 2),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.5,
+                _INK,
+                1,
+                cv2.LINE_AA,
+            )
             continue
         lo = float(min(allv.min(), 0.0))
         hi = float(np.percentile(allv, 99))
@@ -157,14 +196,31 @@ def draw_histograms(records: list[dict], cfg: PseudoLabelConfig, bins: int = 30,
             xt = int(left + (t - lo) / (hi - lo) * (right - left))
             cv2.line(canvas, (xt, up), (xt, bottom), (200, 120, 0), 1)
         for v, x in ((lo, left), (hi, right - 40)):
-            cv2.putText(canvas, f"{v:.3g}", (x, bottom + 18), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
-                        _INK, 1, cv2.LINE_AA)
-        cv2.putText(canvas, str(top), (x0 + 5, up + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.4, _INK, 1,
-                    cv2.LINE_AA)
+            cv2.putText(
+                canvas,
+                f"{v:.3g}",
+                (x, bottom + 18),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.4,
+                _INK,
+                1,
+                cv2.LINE_AA,
+            )
+        cv2.putText(
+            canvas, str(top), (x0 + 5, up + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.4, _INK, 1, cv2.LINE_AA
+        )
     foot = np.full((22, 2 * pw, 3), 255, np.uint8)
-    cv2.putText(foot, "green: accepted, red: rejected, blue line: threshold (values above the "
-                "99th percentile in the last bin)", (10, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.4, _INK,
-                1, cv2.LINE_AA)
+    cv2.putText(
+        foot,
+        "green: accepted, red: rejected, blue line: threshold (values above the "
+        "99th percentile in the last bin)",
+        (10, 15),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.4,
+        _INK,
+        1,
+        cv2.LINE_AA,
+    )
     return np.concatenate([canvas, foot])
 
 
@@ -176,14 +232,15 @@ def _sample(recs: list[dict], n: int) -> list[dict]:
     return [recs[i] for i in idx]
 
 
-def draw_contact_sheet(out_dir: Path, records: list[dict], cfg: PseudoLabelConfig,
-                       tile: int = 220, cols: int = 6) -> np.ndarray | None:
+def draw_contact_sheet(
+    out_dir: Path, records: list[dict], cfg: PseudoLabelConfig, tile: int = 220, cols: int = 6
+) -> np.ndarray | None:
     """(H,W,3) uint8 BGR overlays of sampled accepted and rejected labels, or None if none."""
     ok = [r for r in records if r.get("status") == "ok" and r.get("shard")]
-    picks = [(r, True) for r in _sample([r for r in ok if r.get("accepted")],
-                                        cfg.report_samples)]
-    picks += [(r, False) for r in _sample([r for r in ok if not r.get("accepted")],
-                                          cfg.report_samples)]
+    picks = [(r, True) for r in _sample([r for r in ok if r.get("accepted")], cfg.report_samples)]
+    picks += [
+        (r, False) for r in _sample([r for r in ok if not r.get("accepted")], cfg.report_samples)
+    ]
     if not picks:
         return None
     models: dict[str, BodyModel | None] = {}
@@ -206,8 +263,9 @@ def draw_contact_sheet(out_dir: Path, records: list[dict], cfg: PseudoLabelConfi
     return np.concatenate(rows, axis=0)
 
 
-def _overlay(out_dir: Path, rec: dict, cfg: PseudoLabelConfig, models: dict,
-             shards: dict) -> np.ndarray | None:
+def _overlay(
+    out_dir: Path, rec: dict, cfg: PseudoLabelConfig, models: dict, shards: dict
+) -> np.ndarray | None:
     from fitting.readers.images import load_image_rgb
 
     cls = rec.get("body_class")
@@ -224,17 +282,28 @@ def _overlay(out_dir: Path, rec: dict, cfg: PseudoLabelConfig, models: dict,
     z, k = shards[sh], int(rec["row"])
     img = load_image_rgb(Path(rec["image"]))
     with torch.no_grad():
-        body = model(torch.as_tensor(z["betas"][k : k + 1]), torch.as_tensor(z["pose"][k : k + 1]),
-                     torch.as_tensor(z["transl"][k : k + 1]))
+        body = model(
+            torch.as_tensor(z["betas"][k : k + 1]),
+            torch.as_tensor(z["pose"][k : k + 1]),
+            torch.as_tensor(z["transl"][k : k + 1]),
+        )
     verts = body.vertices.double()
     h, w = img.shape[:2]
     principal = torch.tensor([[w / 2, h / 2]], dtype=torch.float64)
-    vpx, depth = project_perspective(verts, torch.tensor([float(z["focal"][k])]).double(),
-                                     principal)
-    pic = draw_overlay(img, vpx[0].numpy(), depth[0].numpy(), verts[0].numpy(),
-                       model.faces.numpy(), rec["layout"], z["keypoints"][k].astype(np.float64),
-                       z["confidence"][k].astype(np.float64),
-                       z["keypoints_2d"][k].astype(np.float64))
+    vpx, depth = project_perspective(
+        verts, torch.tensor([float(z["focal"][k])]).double(), principal
+    )
+    pic = draw_overlay(
+        img,
+        vpx[0].numpy(),
+        depth[0].numpy(),
+        verts[0].numpy(),
+        model.faces.numpy(),
+        rec["layout"],
+        z["keypoints"][k].astype(np.float64),
+        z["confidence"][k].astype(np.float64),
+        z["keypoints_2d"][k].astype(np.float64),
+    )
     x, y, bw, bh = (float(v) for v in z["bbox"][k])
     m = 0.15 * max(bw, bh)
     x0, y0 = max(0, int(x - m)), max(0, int(y - m))
@@ -249,15 +318,18 @@ def _tile(pic: np.ndarray | None, rec: dict, accepted: bool, size: int) -> np.nd
     inner = size - 40
     if pic is not None and pic.size:
         s = inner / max(pic.shape[:2])
-        p = cv2.resize(pic, (max(1, int(pic.shape[1] * s)), max(1, int(pic.shape[0] * s))),
-                       interpolation=cv2.INTER_AREA)
+        p = cv2.resize(
+            pic,
+            (max(1, int(pic.shape[1] * s)), max(1, int(pic.shape[0] * s))),
+            interpolation=cv2.INTER_AREA,
+        )
         oy, ox = 4 + (inner - p.shape[0]) // 2, (size - p.shape[1]) // 2
         t[oy : oy + p.shape[0], ox : ox + p.shape[1]] = p
     col = _GREEN if accepted else _RED
     cv2.rectangle(t, (0, 0), (size - 1, size - 1), col, 3)
-    cv2.putText(t, str(rec["id"])[:30], (5, size - 24), cv2.FONT_HERSHEY_SIMPLEX, 0.35, _INK, 1,
-                cv2.LINE_AA)
+    cv2.putText(
+        t, str(rec["id"])[:30], (5, size - 24), cv2.FONT_HERSHEY_SIMPLEX, 0.35, _INK, 1, cv2.LINE_AA
+    )
     text = "accepted" if accepted else (rec.get("reason") or "rejected")
-    cv2.putText(t, text[:38], (5, size - 9), cv2.FONT_HERSHEY_SIMPLEX, 0.33, col, 1,
-                cv2.LINE_AA)
+    cv2.putText(t, text[:38], (5, size - 9), cv2.FONT_HERSHEY_SIMPLEX, 0.33, col, 1, cv2.LINE_AA)
     return t

@@ -34,8 +34,15 @@ import numpy as np
 
 from bodymodels.atomic import atomic_savez, atomic_write_text
 
-__all__ = ["MANIFEST", "SHARD_DIR", "ShardStore", "load_accepted_labels", "export_for_priors",
-           "read_manifest", "LABEL_ARRAYS"]
+__all__ = [
+    "MANIFEST",
+    "SHARD_DIR",
+    "ShardStore",
+    "load_accepted_labels",
+    "export_for_priors",
+    "read_manifest",
+    "LABEL_ARRAYS",
+]
 
 log = logging.getLogger(__name__)
 
@@ -44,8 +51,18 @@ SHARD_DIR = "shards"
 _SHARD_RE = re.compile(r"^shard-(\d{6,})\.npz$")
 
 #: Per-row arrays of a shard (besides the string columns and quality fields).
-LABEL_ARRAYS = ("betas", "pose", "transl", "focal", "keypoints_2d", "keypoints", "confidence",
-                "image_size", "bbox", "init_keypoints_2d")
+LABEL_ARRAYS = (
+    "betas",
+    "pose",
+    "transl",
+    "focal",
+    "keypoints_2d",
+    "keypoints",
+    "confidence",
+    "image_size",
+    "bbox",
+    "init_keypoints_2d",
+)
 _STRINGS = ("id", "body_class", "family", "image", "reason")
 
 
@@ -128,8 +145,11 @@ class ShardStore:
                 continue
             kept[iid] = rec
         if dirty:
-            log.warning("%s: dropping %d invalid, duplicate or torn line(s)", self.manifest,
-                        len(lines) - len(kept))
+            log.warning(
+                "%s: dropping %d invalid, duplicate or torn line(s)",
+                self.manifest,
+                len(lines) - len(kept),
+            )
             atomic_write_text(self.manifest, "".join(_line(r) for r in kept.values()))
         referenced = {r["shard"] for r in kept.values() if r.get("shard")}
         nums = []
@@ -169,8 +189,12 @@ class ShardStore:
                 ids_of[shard] = None
         ids = ids_of[shard]
         row = rec.get("row")
-        return ids is not None and isinstance(row, int) and 0 <= row < len(ids) \
+        return (
+            ids is not None
+            and isinstance(row, int)
+            and 0 <= row < len(ids)
             and str(ids[row]) == str(rec["id"])
+        )
 
     # ------------------------------------------------------------------ writing
     def commit(self, rows: list[dict], failed: list[dict]) -> list[dict]:
@@ -238,8 +262,12 @@ def _num(v) -> float:
 
 
 # ---------------------------------------------------------------------- loading
-def load_labels(out_dir: str | Path, accepted_only: bool = True, model_name: str | None = None,
-                layout: str | None = None) -> dict[str, np.ndarray]:
+def load_labels(
+    out_dir: str | Path,
+    accepted_only: bool = True,
+    model_name: str | None = None,
+    layout: str | None = None,
+) -> dict[str, np.ndarray]:
     """Labels of a run as arrays (rows in manifest order), see :func:`load_accepted_labels`."""
     out = Path(out_dir)
     recs = [r for r in read_manifest(out) if r.get("shard") and r.get("status") == "ok"]
@@ -272,13 +300,15 @@ def load_labels(out_dir: str | Path, accepted_only: bool = True, model_name: str
         if len(shapes) > 1:
             raise ValueError(
                 f"{out}: labels of different models/layouts ({k} shapes {sorted(shapes)}); pass "
-                "model_name= and layout= to load one kind")
+                "model_name= and layout= to load one kind"
+            )
         result[k] = np.concatenate(chunks)[inv]
     return result
 
 
-def load_accepted_labels(out_dir: str | Path, model_name: str | None = None,
-                         layout: str | None = None) -> dict[str, np.ndarray]:
+def load_accepted_labels(
+    out_dir: str | Path, model_name: str | None = None, layout: str | None = None
+) -> dict[str, np.ndarray]:
     """The accepted labels of a run as training data (one row per label, manifest order).
 
     Keys: ``id``, ``image``, ``body_class``, ``family`` (``""`` for humans), ``model_name``,
@@ -293,8 +323,7 @@ def load_accepted_labels(out_dir: str | Path, model_name: str | None = None,
     return load_labels(out_dir, True, model_name, layout)
 
 
-def export_for_priors(out_dir: str | Path, path: str | Path,
-                      model_name: str | None = None) -> Path:
+def export_for_priors(out_dir: str | Path, path: str | Path, model_name: str | None = None) -> Path:
     """Write the accepted labels' betas as a table for ``scripts/build_priors.py table``.
 
     The ``.npz`` holds ``betas`` (N,S), ``family`` (N,) int indexing ``family_names`` (the
@@ -312,14 +341,19 @@ def export_for_priors(out_dir: str | Path, path: str | Path,
     lab = load_labels(out_dir, True, model_name) if model_name is not None else {}
     if not lab:
         raise ValueError(f"{out_dir}: no accepted labels to export")
-    fam = [f or c for f, c in zip(lab["family"].tolist(), lab["body_class"].tolist(),
-                                  strict=True)]
+    fam = [f or c for f, c in zip(lab["family"].tolist(), lab["body_class"].tolist(), strict=True)]
     names = sorted(set(fam))
     path = Path(path)
     if path.suffix != ".npz":
         raise ValueError(f"{path}: the prior table must be a .npz file")
-    atomic_savez(path, {"betas": lab["betas"].astype(np.float64),
-                        "family": np.array([names.index(f) for f in fam], dtype=np.int64),
-                        "family_names": np.array(names), "model_name": np.array(model_name),
-                        "ids": lab["id"]})
+    atomic_savez(
+        path,
+        {
+            "betas": lab["betas"].astype(np.float64),
+            "family": np.array([names.index(f) for f in fam], dtype=np.int64),
+            "family_names": np.array(names),
+            "model_name": np.array(model_name),
+            "ids": lab["id"],
+        },
+    )
     return path
