@@ -7,17 +7,26 @@ from pathlib import Path
 
 from bodymodels.model import BodyModel
 
-__all__ = ["default_priors", "model_priors"]
+__all__ = ["SMAL_DATA_FILES", "default_priors", "model_priors"]
 
 log = logging.getLogger(__name__)
+
+#: Official SMAL model file -> the data file of the same release holding its family shape
+#: clusters (``cluster_means``/``cluster_cov``); another name ``X.pkl`` looks for ``X_data.pkl``.
+SMAL_DATA_FILES = {
+    "my_smpl_00781_4_all.pkl": "my_smpl_data_00781_4_all.pkl",
+    "smal_CVPR2017.pkl": "smal_CVPR2017_data.pkl",
+}
 
 
 def default_priors(model: BodyModel):
     """(shape_prior or None, joint_limits or None) for ``model``.
 
-    The quadruped uses the family prior shipped for its model (``priors/data``); humans and
-    models without a shipped prior use a standard normal over betas (None). Joint limits come
-    from the model's kinematic family (SMPL or SMAL tables).
+    The built-in quadruped uses the family prior shipped for it (``priors/data``); an official
+    SMAL file uses the family clusters of the SMAL data file that the official release puts
+    beside it (:data:`SMAL_DATA_FILES`, e.g. ``my_smpl_data_00781_4_all.pkl`` next to
+    ``my_smpl_00781_4_all.pkl``); humans and models without either use a standard normal over
+    betas (None). Joint limits come from the model's kinematic family (SMPL or SMAL tables).
     """
     return _shipped_shape_prior(model), _joint_limits(model)
 
@@ -30,9 +39,36 @@ def _shipped_shape_prior(model: BodyModel):
     try:
         shape = default_shape_prior(model.name, dtype=model.v_template.dtype)
     except FileNotFoundError as exc:
-        log.warning("%s; using a standard normal shape prior", exc)
-        return None
+        shape = _smal_release_prior(model)
+        if shape is None:
+            log.warning("%s; using a standard normal shape prior", exc)
+            return None
     return shape if shape.dim == model.num_betas else shape.truncated(model.num_betas)
+
+
+def _smal_release_prior(model: BodyModel):
+    """The family prior of the SMAL data file beside an official SMAL model file, or None."""
+    from priors.io import load_smal_shape_prior
+
+    src = model.data.source_path
+    if model.kind != "smal" or not src:
+        return None
+    src = Path(src)
+    data = src.with_name(SMAL_DATA_FILES.get(src.name, f"{src.stem}_data.pkl"))
+    if not data.is_file():
+        log.warning(
+            "no %s beside %s: put the SMAL release's data file there, or convert it with "
+            "scripts/build_priors.py smal-official --data FILE and pass --quadruped-shape-prior",
+            data.name,
+            src,
+        )
+        return None
+    # an unreadable file raises (PriorFileError): a broken prior must not be silently dropped
+    shape = load_smal_shape_prior(
+        data, num_betas=model.num_betas, model_name=model.name, dtype=model.v_template.dtype
+    )
+    log.info("shape prior: the family clusters of %s", data)
+    return shape
 
 
 def _joint_limits(model: BodyModel):
