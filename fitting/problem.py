@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
@@ -120,11 +121,15 @@ class Initialisation:
             initialiser has no opinion; used for the class-selective shape prior of instances
             whose annotation gives no family.
         family_probs: per instance the probability of ``families[i]`` (NaN when None).
+        model: the body model ``params`` are for (e.g. the built-in model a regressor was
+            trained on); None: the model of the fit. A fit with another model carries them
+            over with :func:`fitting.transfer.transfer_params`.
     """
 
     params: BodyParams
     families: list[str | None]
     family_probs: list[float]
+    model: Any = None
 
     def __post_init__(self) -> None:
         b = self.params.betas.shape[0]

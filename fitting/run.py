@@ -38,6 +38,7 @@ from fitting.problem import BodyParams, Initialisation, Observations
 from fitting.readers import AnnotationError, Instance, read_annotations
 from fitting.render import coverage_mask
 from fitting.report import write_reports
+from fitting.transfer import start_params
 
 __all__ = ["FitJob", "RunConfig", "RunSummary", "resolve_holdout", "run_fit"]
 
@@ -300,9 +301,8 @@ class FitJob:
         if keep:
             sub = [insts[i] for i, _ in keep]
             init = self.initializer(sub, cls) if self.initializer is not None else None
-            families = None
-            if isinstance(init, Initialisation):
-                families, init = init.families, init.params
+            families = init.families if isinstance(init, Initialisation) else None
+            init = start_params(init, model)  # carried over when made for another model
             obs = self.observations(
                 sub, [hw for _, hw in keep], [masks[i] for i, _ in keep], families
             )

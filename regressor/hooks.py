@@ -37,6 +37,10 @@ class _Lazy:
             )
         return self._reg.predict(instances)
 
+    def _model(self, body_class: str):
+        """The body model the network's ``body_class`` parameters are for."""
+        return self._reg.human_model if body_class == "human" else self._reg.quadruped_model
+
 
 def _family(pred) -> tuple[str | None, float]:
     """The predicted animal family of a prediction (None for a human class)."""
@@ -64,6 +68,7 @@ class FitInitializer(_Lazy):
             ),
             [f for f, _ in fams],
             [q for _, q in fams],
+            model=self._model(body_class),
         )
 
 
@@ -76,7 +81,11 @@ class PseudoLabelInitializer(_Lazy):
         out = []
         for p, inst in zip(preds, instances, strict=True):
             fam, q = _family(p)
-            out.append(Initialisation(p.params_for(inst.body_class), [fam], [q]))
+            out.append(
+                Initialisation(
+                    p.params_for(inst.body_class), [fam], [q], model=self._model(inst.body_class)
+                )
+            )
         return out
 
 

@@ -30,6 +30,7 @@ from fitting.problem import BodyParams, Initialisation
 from fitting.pseudolabel.config import PseudoLabelConfig
 from fitting.readers import AnnotationError, Instance
 from fitting.run import FitJob, RunConfig
+from fitting.transfer import start_params
 
 __all__ = ["InitFn", "LabelJob", "LocalEngine"]
 
@@ -42,8 +43,14 @@ log = logging.getLogger(__name__)
 InitFn = Callable[[list[Instance]], list["BodyParams | Initialisation | None"]]
 
 
-def _params(init):
-    return init.params if isinstance(init, Initialisation) else init
+def _start(init, model) -> BodyParams:
+    """One instance's start parameters as a batch of 1 for ``model`` (carried over when the
+    initialiser made them for another model)."""
+    if isinstance(init, Initialisation):
+        init = dataclasses.replace(init, params=_as_batch1(init.params))
+    else:
+        init = _as_batch1(init)
+    return start_params(init, model)
 
 
 def _family(init) -> str | None:
@@ -143,7 +150,7 @@ class LabelJob(FitJob):
             )
             init = None
             if with_init:
-                ps = [_as_batch1(_params(inits[k])) for k in sel]
+                ps = [_start(inits[k], self.models[cls]) for k in sel]
                 init = BodyParams(
                     *(
                         torch.cat([getattr(p, f) for p in ps])
