@@ -84,8 +84,9 @@ class FitOutput:
     Attributes:
         params: fitted parameters, camera frame (failed instances keep their start values).
         quality: one record per instance.
-        keypoints_2d: (B,K,2) projected model keypoints, pixels.
-        keypoints_3d: (B,K,3) model keypoints, camera frame, metres.
+        keypoints_2d: (B,K,2) projected model keypoints, pixels; NaN for keypoints of the
+            layout the model does not define (e.g. ear bases on the 33-joint SMAL).
+        keypoints_3d: (B,K,3) model keypoints, camera frame, metres; NaN likewise.
         joints_3d: (B,J,3) joints, camera frame, metres.
     """
 
@@ -723,7 +724,10 @@ class BodyFitter:
             out = self.model(params.betas, params.pose, params.transl)
             kp3d = out.keypoints(obs.layout)
             px, _ = project_perspective(kp3d, params.focal, principal)
-        ev = obs.eval_confidence.to(self.dtype) * self.model.keypoint_defined(obs.layout)
+        defined = self.model.keypoint_defined(obs.layout)
+        kp3d = torch.where(defined[:, None], kp3d, torch.full_like(kp3d, float("nan")))
+        px = torch.where(defined[:, None], px, torch.full_like(px, float("nan")))
+        ev = obs.eval_confidence.to(self.dtype) * defined
         ev = torch.where(torch.isfinite(obs.keypoints).all(-1), ev, torch.zeros_like(ev)).cpu()
         err = (px - torch.nan_to_num(obs.keypoints.to(self.dtype))).norm(dim=-1).cpu()
         scale = obs.bbox[:, 2:].max(-1).values.to(self.dtype).cpu()

@@ -38,7 +38,7 @@ def draw_overlay(
             ``verts_cam`` (V,3) camera frame (for shading); ``faces`` (F,3).
         layout: keypoint layout (skeleton edges).
         kp_obs, conf_obs: (K,2) observed keypoints and (K,) confidences.
-        kp_fit: (K,2) fitted keypoints, pixels.
+        kp_fit: (K,2) fitted keypoints, pixels (NaN: not defined by the model, not drawn).
         holdout: (K,) bool, keypoints left out of the objective (drawn in blue).
         mask: optional (H,W) bool silhouette (its contour is drawn).
 
@@ -59,15 +59,18 @@ def draw_overlay(
     def pt(p):
         return tuple(int(round((c - 0.5) * (1 << shift))) for c in p)
 
+    fitted = np.isfinite(kp_fit).all(-1)  # NaN: a keypoint the model does not define
     for a, b in lay.skeleton:
-        if conf_obs[a] > 0 and conf_obs[b] > 0:
+        if conf_obs[a] > 0 and conf_obs[b] > 0 and fitted[a] and fitted[b]:
             cv2.line(out, pt(kp_fit[a]), pt(kp_fit[b]), _FIT, max(1, r // 2), cv2.LINE_AA, shift)
     for k in range(len(conf_obs)):
         if conf_obs[k] <= 0 or not np.all(np.isfinite(kp_obs[k])):
             continue
-        cv2.line(out, pt(kp_obs[k]), pt(kp_fit[k]), (255, 255, 255), 1, cv2.LINE_AA, shift)
+        if fitted[k]:
+            cv2.line(out, pt(kp_obs[k]), pt(kp_fit[k]), (255, 255, 255), 1, cv2.LINE_AA, shift)
         cv2.circle(
             out, pt(kp_obs[k]), r * (1 << shift), _HOLD if hold[k] else _GT, -1, cv2.LINE_AA, shift
         )
-        cv2.circle(out, pt(kp_fit[k]), r * (1 << shift), _FIT, 1, cv2.LINE_AA, shift)
+        if fitted[k]:
+            cv2.circle(out, pt(kp_fit[k]), r * (1 << shift), _FIT, 1, cv2.LINE_AA, shift)
     return out

@@ -494,8 +494,9 @@ class FitJob:
     def _metrics(self, inst, k, obs, res, vpx, depth, mask, model) -> dict:
         gt = obs.keypoints[k : k + 1]
         pred = res.primary.keypoints_2d[k : k + 1].double()
-        ev = obs.eval_confidence[k : k + 1] > 0
-        fitted = obs.confidence[k : k + 1] > 0
+        defined = torch.isfinite(pred).all(-1)  # keypoints the model defines (others are NaN)
+        ev = (obs.eval_confidence[k : k + 1] > 0) & defined
+        fitted = (obs.confidence[k : k + 1] > 0) & defined
         held = ev & ~fitted
         if mask is not None and mask.any():
             norm = torch.tensor([math.sqrt(float(mask.sum()))], dtype=torch.float64)

@@ -55,9 +55,10 @@ class OfficialLike:
     frame: np.ndarray
 
 
-def write_official_like(kind: str, path: str | Path) -> OfficialLike:
+def write_official_like(kind: str, path: str | Path, smal_joints: int = 35) -> OfficialLike:
     """Write the built-in human (``kind="smpl"``) or quadruped (``"smal"``) in the official
-    file layout (see the module docstring) to ``path``."""
+    file layout (see the module docstring) to ``path``. ``smal_joints=33``: the 33-joint tree
+    of ``smal_CVPR2017.pkl`` (no ear joints: their skinning goes to their parent, the head)."""
     d = load_model("builtin_human" if kind == "smpl" else "builtin_quadruped")
     maps = SMPL_MAPS if kind == "smpl" else SMAL_MAPS
     v = np.asarray(d.v_template, dtype=np.float64)
@@ -95,15 +96,23 @@ def write_official_like(kind: str, path: str | Path) -> OfficialLike:
     # body = frame @ native  ->  native rows = body rows @ frame
     shapedirs = np.einsum("ij,vis->vjs", frame, np.asarray(d.shapedirs, dtype=np.float64))
     jreg_file = np.concatenate([jreg, np.zeros((len(jreg), 1))], axis=1)[:, order]
+    weights = np.asarray(d.weights, dtype=np.float64)
     nj = len(d.parents)
+    if kind == "smal" and smal_joints != nj:
+        if smal_joints != 33 or nj != 35:
+            raise ValueError(f"SMAL stand-ins have 35 or 33 joints, not {smal_joints}")
+        weights = weights.copy()
+        for j in (33, 34):  # the ears' skinning goes to their parent
+            weights[:, d.parents[j]] += weights[:, j]
+        weights, jreg_file, nj = weights[:, :33], jreg_file[:33], 33
     raw = {
         "v_template": take(v) @ frame,
         "shapedirs": take(shapedirs),
         "posedirs": np.zeros((n_off, 3, 9 * (nj - 1))),
         "J_regressor": sp.csc_matrix(jreg_file),
-        "weights": take(np.asarray(d.weights, dtype=np.float64)),
+        "weights": take(weights),
         "kintree_table": np.array(
-            [[_ROOT_PARENT, *np.asarray(d.parents)[1:]], list(range(nj))], dtype=np.int64
+            [[_ROOT_PARENT, *np.asarray(d.parents)[1:nj]], list(range(nj))], dtype=np.int64
         ),
         "f": position[np.asarray(d.faces)].astype(np.uint32),
     }

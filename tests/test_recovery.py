@@ -221,3 +221,42 @@ def test_an_official_smal_file_takes_the_family_prior_beside_it(tmp_path, caplog
     data.write_bytes(pickle.dumps({"not": "clusters"}, protocol=2))
     with pytest.raises(PriorFileError, match="cluster_means"):
         default_priors(model)
+
+
+def test_keypoints_a_33_joint_smal_lacks_are_null_and_not_scored(tmp_path, monkeypatch):
+    """``smal_CVPR2017.pkl`` has no ear joints, so StanfordExtra's ear bases are undefined: they
+    stay out of the objective, come out null in the record, are not scored and not drawn (they
+    used to be scored at the principal point)."""
+    import cv2
+    from pycocotools import mask as mask_utils
+
+    from bodymodels.layouts import get_layout
+    from fitting.run import RunConfig, run_fit
+
+    path = write_official_like("smal", tmp_path / "smal_CVPR2017.pkl", smal_joints=33).path
+    monkeypatch.setenv("DEMR_SMAL_MODEL", str(path))
+    model = BodyModel(load_model("quadruped"))
+    assert model.name == "smal_cvpr2017"
+    lay = get_layout("stanford_extra24")
+    bases = [lay.index("left_ear_base"), lay.index("right_ear_base")]
+    assert not model.keypoint_defined("stanford_extra24")[bases].any()
+    syn = make_synthetic(model, "stanford_extra24", 1, seed=5, noise_px=NOISE_PX, masks=True)
+    kp = [[float(x), float(y), 1.0] for x, y in syn.obs.keypoints[0]]
+    for k in bases:  # labelled, as in the real files
+        kp[k] = [kp[lay.index("nose")][0] + 5.0, kp[lay.index("nose")][1] - 20.0, 1.0]
+    cv2.imwrite(str(tmp_path / "dog.png"), np.zeros((256, 256, 3), np.uint8))
+    rle = mask_utils.encode(np.asfortranarray(syn.obs.masks[0].astype(np.uint8)))
+    ann = tmp_path / "ann.json"
+    ann.write_text(json.dumps([{
+        "image": "dog.png", "width": 256, "height": 256, "coordinates": "image_frame",
+        "instances": [{"id": "dog", "layout": "stanford_extra24", "class": "dog", "keypoints": kp,
+                       "mask": {"size": [256, 256], "counts": rle["counts"].decode("ascii")}}],
+    }]))  # fmt: skip
+    s = run_fit(ann, tmp_path / "out", cfg=RunConfig(mesh_formats=("obj",)), progress=False)
+    assert s.records[0]["status"] == "ok"
+    rec = json.loads((tmp_path / "out" / "instances" / "dog.json").read_text())
+    assert all(rec["keypoints_2d"][k] == [None, None] for k in bases)
+    assert all(v is not None for k, v in enumerate(rec["keypoints_2d"]) if k not in bases)
+    # measured 1.8 px and PCK 1.0 over the defined keypoints (the noise is 2 px)
+    assert rec["metrics"]["kp_err_px"] < 4.0 and rec["metrics"]["pck@0.15"] == 1.0
+    assert (tmp_path / "out" / "instances" / "dog_overlay.png").stat().st_size > 0
