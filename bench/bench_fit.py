@@ -145,13 +145,20 @@ def recovery(
 HELD_OUT = ("tail_end", "chin", "left_ear_tip", "right_ear_tip")  # the real-dog protocol's
 
 
-def held_out_parts(cases: int, batch: int, cfg: FitConfig, lines: list[str], seed: int = 0):
+def held_out_parts(
+    cases: int,
+    batch: int,
+    cfg: FitConfig,
+    lines: list[str],
+    seed: int = 0,
+    spec: str = "builtin_quadruped",
+):
     """Synthetic dogs (breed mixture of the shipped prior) fitted as the real StanfordExtra
     dogs are: keypoints (2 px noise) and mask, with tail end, chin and ear tips held out and
     only evaluated (PCK@0.15, sqrt(mask area)). The model is exact here, so what is missed is
     what keypoints and silhouette leave undetermined."""
     layout = "stanford_extra24"
-    model = BodyModel(load_model("builtin_quadruped"), torch.float32)
+    model = BodyModel(load_model(spec), torch.float32)
     shape_prior, limits = default_priors(model)
     fitter = BodyFitter(model, cfg, shape_prior, limits)
     held = torch.as_tensor(resolve_holdout(HELD_OUT, layout))
@@ -311,22 +318,29 @@ def main() -> None:
         action="store_true",
         help="also fit every case from its true parameters (the objective's floor)",
     )
+    ap.add_argument(
+        "--human-model",
+        default="builtin_human",
+        help="human model spec or file (e.g. an official SMPL file; default: %(default)s)",
+    )
+    ap.add_argument(
+        "--quadruped-model",
+        default="builtin_quadruped",
+        help="quadruped model spec or file (e.g. an official SMAL file; default: %(default)s)",
+    )
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     cfg = FitConfig()
-    lines = [run_header(f"config=defaults case-set={args.seed}")]
+    human, quad = args.human_model, args.quadruped_model
+    lines = [run_header(f"config=defaults case-set={args.seed} models={human},{quad}")]
     cases = 20 if args.quick else args.cases
     if not args.speed_only:
         # BODY-25 adds feet and ears to COCO-17
-        for spec, layout in (
-            ("builtin_quadruped", "stanford_extra24"),
-            ("builtin_human", "coco17"),
-            ("builtin_human", "body25"),
-        ):
+        for spec, layout in ((quad, "stanford_extra24"), (human, "coco17"), (human, "body25")):
             recovery(spec, layout, cases, args.batch, cfg, lines, args.seed, args.truth_start)
-        held_out_parts(cases, args.batch, cfg, lines, args.seed)
+        held_out_parts(cases, args.batch, cfg, lines, args.seed, quad)
     if not (args.quick or args.recovery_only):
-        specs = (("builtin_quadruped", "stanford_extra24"), ("builtin_human", "coco17"))
+        specs = ((quad, "stanford_extra24"), (human, "coco17"))
         for spec, layout in specs:
             speed(spec, layout, cfg, lines)
             time_split(spec, layout, cfg, lines)

@@ -131,3 +131,26 @@ def write_smal_data_like(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     raw = {"cluster_means": means, "cluster_cov": [c for c in covs]}
     Path(path).write_bytes(pickle.dumps(raw, protocol=2))
     return means, covs
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m tests.official_like DIR``: write the stand-ins (SMPL, SMALST 35-joint with
+    its data file, SMAL CVPR2017 33-joint with its data file) into DIR, e.g. for
+    ``bench/bench_fit.py --human-model DIR/SMPL_NEUTRAL.pkl --quadruped-model
+    DIR/my_smpl_00781_4_all.pkl``."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m tests.official_like", description=main.__doc__)
+    ap.add_argument("folder")
+    folder = Path(ap.parse_args(argv).folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    write_official_like("smpl", folder / "SMPL_NEUTRAL.pkl")
+    write_official_like("smal", folder / "my_smpl_00781_4_all.pkl")
+    write_smal_data_like(folder / "my_smpl_data_00781_4_all.pkl")
+    write_official_like("smal", folder / "smal_CVPR2017.pkl", smal_joints=33)
+    write_smal_data_like(folder / "smal_CVPR2017_data.pkl")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
