@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
+
+if TYPE_CHECKING:
+    from bodymodels.model import BodyModel
 
 __all__ = ["Observations", "BodyParams", "FitQuality", "Initialisation"]
 
@@ -129,7 +132,7 @@ class Initialisation:
     params: BodyParams
     families: list[str | None]
     family_probs: list[float]
-    model: Any = None
+    model: BodyModel | None = None
 
     def __post_init__(self) -> None:
         b = self.params.betas.shape[0]
