@@ -229,6 +229,8 @@ def _read_fit_results(
     folder = Path(folder)
     if not folder.is_dir():
         raise FileNotFoundError(f"fit-results folder {folder} does not exist")
+    if (folder / "instances").is_dir() and not cfg.recursive:  # a fit.py output folder
+        folder = folder / "instances"
     files = sorted(folder.rglob("*.json") if cfg.recursive else folder.glob("*.json"))
     summary = FitResultsSummary()
     arrays, classes, ids, models = [], [], [], set()

@@ -157,6 +157,15 @@ def test_samples_from_fit_results_skip_failed_and_low_quality(tmp_path):
     assert samples.betas.max() < 20
     rec, _ = fit_shape_prior(samples, ShapeFitConfig(n_folds=3))
     assert rec.counts.tolist() == [6, 6]
+    # fit.py's output folder itself (records under instances/, summary.json beside) reads the same
+    run = tmp_path / "run"
+    (run / "instances").mkdir(parents=True)
+    for f in tmp_path.glob("*.*"):
+        (run / "instances" / f.name).write_bytes(f.read_bytes())
+    (run / "summary.json").write_text(json.dumps({"status": "ok", "records": []}))
+    again, summary2 = samples_from_fit_results(run, FitResultsConfig(min_quality=0.5))
+    np.testing.assert_array_equal(again.betas, samples.betas)
+    assert summary2.used == summary.used
 
 
 def test_procrustes_recovers_rigid_motion():
