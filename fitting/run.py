@@ -147,6 +147,13 @@ class RunConfig:
             "available) or 'keypoints' (yaw hypotheses with closed-form placement)"
         },
     )
+    regressor: str | None = field(
+        default=None,
+        metadata={
+            "help": "regressor checkpoint for --init regressor (scripts/train_regressor.py, full "
+            "or --export; e.g. one trained for official SMPL/SMAL files); unset: the shipped one"
+        },
+    )
     fit: FitConfig = field(default_factory=FitConfig)
 
 

@@ -90,12 +90,28 @@ class PseudoLabelInitializer(_Lazy):
 
 
 def shipped_initializer(
-    kind: type[_Lazy], init: str, device: str = "cpu", focal_factor: float = 1.5
+    kind: type[_Lazy],
+    init: str,
+    device: str = "cpu",
+    focal_factor: float = 1.5,
+    checkpoint: str | Path | None = None,
 ) -> _Lazy | None:
-    """An initialiser of class ``kind`` over the shipped checkpoint, or None when ``init`` is not
-    ``"regressor"`` or no checkpoint is installed (the jobs then start from keypoints)."""
+    """An initialiser of class ``kind`` over ``checkpoint`` (None: the shipped one), or None when
+    ``init`` is not ``"regressor"`` or no shipped checkpoint is installed (the jobs then start
+    from keypoints).
+
+    Raises:
+        FileNotFoundError: a given ``checkpoint`` does not exist.
+    """
     if init != "regressor":
         return None
+    if checkpoint is not None:
+        if not Path(checkpoint).is_file():
+            raise FileNotFoundError(
+                f"regressor checkpoint {checkpoint} does not exist (scripts/train_regressor.py "
+                "writes OUT_DIR/checkpoint.pt, and --export FILE a compact one)"
+            )
+        return kind(checkpoint, device=device, focal_factor=focal_factor)
     from regressor.initializer import DEFAULT_CHECKPOINT
 
     if not DEFAULT_CHECKPOINT.is_file():

@@ -42,10 +42,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def regressor_initializer(cfg: RunConfig):
-    """The shipped DeMR regressor as ``init_fn(instances, body_class)``, or None."""
+    """The DeMR regressor (``--regressor`` or the shipped one) as ``init_fn(instances,
+    body_class)``, or None."""
     from regressor.hooks import FitInitializer, shipped_initializer
 
-    return shipped_initializer(FitInitializer, cfg.init, cfg.device, cfg.fit.focal_factor)
+    return shipped_initializer(
+        FitInitializer, cfg.init, cfg.device, cfg.fit.focal_factor, cfg.regressor
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -52,7 +52,9 @@ def _initializer(cfg: PseudoLabelConfig):
     """The shipped regressor as a picklable initialiser, or None."""
     from regressor.hooks import PseudoLabelInitializer, shipped_initializer
 
-    return shipped_initializer(PseudoLabelInitializer, cfg.init, "cpu", cfg.fit.focal_factor)
+    return shipped_initializer(
+        PseudoLabelInitializer, cfg.init, "cpu", cfg.fit.focal_factor, cfg.regressor
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

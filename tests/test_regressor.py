@@ -471,3 +471,44 @@ def test_initializer_hooks_are_picklable_and_batch_rows(tmp_path):
     assert pickle.loads(pickle.dumps(fit_init))._reg is None  # the network is not pickled
     pl = PseudoLabelInitializer()(insts)
     assert len(pl) == len(insts) and pl[0].params.pose.shape[-2:] == (35, 3)
+    assert res.model.name == "demr_quadruped_v1" and pl[0].model.name == "demr_quadruped_v1"
+
+
+def test_fit_and_pseudo_label_take_a_regressor_checkpoint(tmp_path, monkeypatch):
+    """``--regressor FILE`` (e.g. a network trained for official model files) replaces the
+    shipped checkpoint; a missing file stops the run with a message instead of fitting without."""
+    import shutil
+    from pathlib import Path
+
+    import pytest
+
+    import regressor.initializer as ri
+
+    if not ri.DEFAULT_CHECKPOINT.is_file():
+        pytest.skip("no shipped regressor checkpoint")
+    mine = tmp_path / "mine.pt"
+    shutil.copy(ri.DEFAULT_CHECKPOINT, mine)
+    loaded = []
+    orig = ri.RegressorInitializer.__init__
+
+    def spy(self, checkpoint_path=None, *a, **k):
+        loaded.append(checkpoint_path)
+        orig(self, checkpoint_path, *a, **k)
+
+    monkeypatch.setattr(ri.RegressorInitializer, "__init__", spy)
+    ann = Path(__file__).resolve().parents[1] / "examples" / "annotations.json"
+    common = ["--mesh-formats", "", "--no-progress", "--threads", "1"]
+    fast = ["--fit-silhouette-iterations", "5", "--fit-select-iterations", "5"]
+    fit = _script("fit")
+    assert fit.main([str(ann), "--out", str(tmp_path / "fits"), "--regressor", str(mine),
+                     "--no-overlays", "--no-mimic", *common, *fast]) == 0  # fmt: skip
+    assert loaded and all(Path(p) == mine for p in loaded)
+    missing = str(tmp_path / "nope.pt")
+    assert fit.main([str(ann), "--out", str(tmp_path / "f2"), "--regressor", missing, *common]) == 2
+    loaded.clear()
+    label = _script("pseudo_label")
+    args = ["--no-progress", "--no-report", "--workers", "1", *fast]
+    rc = label.main([str(ann), "--out", str(tmp_path / "labels"), "--regressor", str(mine), *args])
+    assert rc == 0
+    assert loaded and all(Path(p) == mine for p in loaded)
+    assert label.main([str(ann), "--out", str(tmp_path / "l2"), "--regressor", missing]) == 2

@@ -104,6 +104,13 @@ class PseudoLabelConfig:
             "hypotheses and gives the regressor-fit disagreement) or 'keypoints'"
         },
     )
+    regressor: str | None = field(
+        default=None,
+        metadata={
+            "help": "regressor checkpoint for --init regressor (scripts/train_regressor.py, full "
+            "or --export); unset: the shipped one"
+        },
+    )
     engine: str = field(
         default="local",
         metadata={"help": "'local' (in-process or --workers processes) or 'ray' (Ray actors)"},
