@@ -189,6 +189,11 @@ def held_out_parts(
     )
 
 
+#: Timed repeats of a one-image fit (after a warm-up); the best is reported with the median, as
+#: timeit does: the spread on this shared 2-core machine is 5-10%.
+SPEED_REPEATS = 5
+
+
 def speed(spec: str, layout: str, cfg: FitConfig, lines: list[str]):
     import dataclasses
 
@@ -203,10 +208,16 @@ def speed(spec: str, layout: str, cfg: FitConfig, lines: list[str]):
         syn = make_synthetic(model, layout, b, seed=7, masks=masks, limits=limits)
         fitter = BodyFitter(model, c, shape_prior, limits)
         fitter.fit(syn.obs)  # warm-up
-        t0 = time.perf_counter()
-        fitter.fit(syn.obs)
-        dt = time.perf_counter() - t0
-        lines.append(f"{spec} speed, {label}: {dt:.3f} s total, {b / dt:.1f} images/s")
+        times = []
+        for _ in range(SPEED_REPEATS if b == 1 else 3):
+            t0 = time.perf_counter()
+            fitter.fit(syn.obs)
+            times.append(time.perf_counter() - t0)
+        dt, med = min(times), float(np.median(times))
+        lines.append(
+            f"{spec} speed, {label}: {dt:.3f} s total, {b / dt:.1f} images/s (best of "
+            f"{len(times)}; median {med:.3f} s)"
+        )
     # where the time goes (keypoints+silhouette, one image)
     syn = make_synthetic(model, layout, 1, seed=8, masks=True, limits=limits)
     fitter = BodyFitter(model, cfg, shape_prior, limits)
