@@ -26,8 +26,9 @@ import numpy as np
 import torch
 
 from fitting.camera import project_perspective
-from fitting.problem import BodyParams, Initialisation
+from fitting.problem import BodyParams, FitQuality, Initialisation
 from fitting.pseudolabel.config import PseudoLabelConfig
+from fitting.pseudolabel.quality import QUALITY_FIELDS
 from fitting.readers import AnnotationError, Instance
 from fitting.run import FitJob, RunConfig
 from fitting.transfer import start_params
@@ -41,6 +42,12 @@ log = logging.getLogger(__name__)
 #: wrapped in a one-row :class:`~fitting.problem.Initialisation` with the predicted family, or
 #: None (no start).
 InitFn = Callable[[list[Instance]], list["BodyParams | Initialisation | None"]]
+
+
+#: The quality fields a label copies from the fit's record (the rest are the label's own).
+_FIT_QUALITY_FIELDS = tuple(
+    f for f in QUALITY_FIELDS if f in FitQuality.__dataclass_fields__ and f != "converged"
+)
 
 
 def _start(init, model) -> BodyParams:
@@ -203,21 +210,7 @@ class LabelJob(FitJob):
         rec = self._base(inst, q.status, q.reason)
         defined = self.models[inst.body_class].keypoint_defined(obs.layout).bool()
         vis = (obs.confidence[k] > 0) & defined
-        quality = {
-            f: getattr(q, f)
-            for f in (
-                "kp_err_px",
-                "kp_err_norm",
-                "iou",
-                "shape_energy",
-                "shape_mahalanobis",
-                "pose_energy",
-                "limit_energy",
-                "loss",
-                "iterations",
-                "hypothesis",
-            )
-        }
+        quality = {f: getattr(q, f) for f in _FIT_QUALITY_FIELDS}
         quality["converged"] = float(bool(q.converged))
         quality["has_mask"] = obs.masks[k] is not None
         quality["visible_keypoints"] = int(vis.sum())
