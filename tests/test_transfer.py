@@ -61,6 +61,22 @@ def test_a_pose_carried_to_the_same_body_in_another_file_poses_it_identically(ki
     torch.testing.assert_close(b.joints[:, 0], a.joints[:, 0], atol=1e-6, rtol=0)
 
 
+def test_a_pose_carries_onto_the_33_joint_smal_tree(tmp_path):
+    """35 -> 33 joints (``smal_CVPR2017.pkl`` has no ear joints): the shared joints carry over;
+    with the source's ears at rest the whole mesh matches (the ears then move with the head in
+    both models)."""
+    src = BodyModel(load_model("builtin_quadruped"), torch.float64)
+    written = write_official_like("smal", tmp_path / "smal_CVPR2017.pkl", smal_joints=33)
+    dst = BodyModel(load_model_file(written.path), torch.float64)
+    assert dst.num_joints == 33
+    p = _random_params(src, 2, seed=3, betas=False)
+    p.pose[:, 33:] = 0.0
+    q = transfer_params(p, src, dst)
+    assert q.pose.shape == (2, 33, 3)
+    a, b = src(p.betas, p.pose, p.transl), dst(q.betas, q.pose, q.transl)
+    torch.testing.assert_close(b.vertices[:, written.position], a.vertices, atol=1e-5, rtol=0)
+
+
 def test_transfer_refusals(tmp_path):
     human = BodyModel(load_model("builtin_human"), torch.float64)
     quad = BodyModel(load_model("builtin_quadruped"), torch.float64)
