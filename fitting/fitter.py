@@ -16,10 +16,10 @@ Stages, for ``B`` independent instances fitted together:
    local rotations, or a Gaussian/mixture from :mod:`priors` on the joints it covers) and
    joint-limit priors, on every kept problem. A learned prior may be annealed
    (``ClassSettings.learned_pose_prior_final``: humans): a final pose+shape stage at its
-   lower final weight, and the pose+shape stage run again at that weight with the body pose
-   restarted, competing (``anneal_compete``); every later stage and choice charges the final
-   weight. The lowest final objective wins. With a mask
-   (``ClassSettings.select_with_mask``: humans) the problem that is lowest counting its
+   lower final weight and, batched beside the strong-weight problems in the pose+shape stage,
+   competing copies at the final weight with the body pose restarted (``anneal_compete``);
+   every later stage and choice charges the final weight. The lowest final objective wins.
+   With a mask (``ClassSettings.select_with_mask``: humans) the problem that is lowest counting its
    silhouette terms goes on as well, and after stage 4 the lower full objective of the two.
 4. **Silhouette** — for instances with a mask: discrete tail/ear alternatives scored first
    (:mod:`fitting.parts`), then the same objective plus the negative soft IoU and the
@@ -381,60 +381,85 @@ class BodyFitter:
             groups=inverse,
         )
 
-    def _anneal(
+    def _with_competitors(
         self,
         st: FitState,
-        start: tuple[FitState, torch.Tensor] | None,
         tg: dict,
+        body_start: torch.Tensor,
         track: tuple[torch.Tensor, ...],
         nb: int,
         per: int,
-    ) -> tuple[FitState, dict, tuple[torch.Tensor, ...], int]:
-        """The learned prior's final weight (SMPLify-style annealing), after the pose+shape
-        stage: ``tg`` switches to ``learned_pose_weight_final`` and, when it differs from the
-        strong weight, every problem is refined at it for ``final_iterations`` (the strong
-        prior chose the pose's mode, the keypoints are then matched within it). With
-        ``ClassSettings.anneal_compete`` the pose+shape stage also runs again at the final
-        weight from ``start`` (the problems before that stage, their body pose reset to its
-        start): ``per`` more problems per instance, for poses the strong prior pulls into a
-        mode the keypoints contradict; the existing lowest-final-objective choice then picks
-        among all.
+    ) -> tuple[FitState, dict, tuple[torch.Tensor, ...], int, torch.Tensor]:
+        """The problems of the pose+shape stage under annealing (SMPLify-style): the ``per``
+        kept problems of each instance at the learned prior's strong weight (it chooses the
+        pose's mode) and, with ``ClassSettings.anneal_compete``, ``per`` competing copies at
+        the final weight, their body pose back at its start (the strong prior may have bent it
+        into a mode the keypoints contradict: sitting, crouching). Both run in the one stage,
+        batched, each row at its own weight (``tg["learned_pose_weight"]`` (N,)); the
+        lowest-final-objective choice later picks among all.
 
         Args:
-            st: the ``nb * per`` problems after the pose+shape stage, ``per`` per instance.
-            start: their states before it (body pose reset) and their iterations then
-                (None without ``anneal_compete``).
+            st: the ``nb * per`` problems before the pose+shape stage, ``per`` per instance.
             tg: their task dict.
-            track: per-problem tensors (iterations, convergence, hypothesis) to carry along.
+            body_start: (nb * per, J-1, 3) radians, each problem's starting body pose.
+            track: per-problem tensors (iterations, hypothesis) to carry along.
 
-        Returns: (problems, task dict, track, problems per instance).
+        Returns: (problems, task dict, track, problems per instance, the rows (long) at the
+        strong weight, which the final refinement (:meth:`_final_refinement`) then takes to
+        the final weight).
+        """
+        n = nb * per
+        if not (self._class_cfg.anneal_compete and self._annealing):
+            return st, tg, track, per, torch.arange(n)
+        # each instance's problems: its strong-weight ones, then its final-weight ones
+        src = torch.arange(n).reshape(nb, 1, per).expand(nb, 2, per).flatten()
+        weak = (torch.arange(nb)[:, None] * 2 * per + per + torch.arange(per)).flatten()
+        strong = (torch.arange(nb)[:, None] * 2 * per + torch.arange(per)).flatten()
+        both = st.index(src)
+        rival = both.index(weak)
+        rival.set("body_aa", body_start[src[weak]])
+        rival.reset_moments()
+        both.assign(weak, rival)
+        tg = take_rows(tg, src, n)
+        weight = torch.full((2 * n,), self.learned_pose_weight, dtype=self.dtype)
+        weight[weak] = self.learned_pose_weight_final
+        tg["learned_pose_weight"] = weight
+        return both, tg, tuple(t[src] for t in track), 2 * per, strong
+
+    def _final_refinement(
+        self,
+        st: FitState,
+        tg: dict,
+        strong: torch.Tensor,
+        iters: torch.Tensor,
+        conv: torch.Tensor,
+    ) -> dict:
+        """The learned prior's final weight from here on (the final keypoint stage, the
+        silhouette and sequence stages, the reported objective): ``tg`` switches to
+        ``learned_pose_weight_final`` and, when it differs from the strong weight, the
+        problems ``strong`` (long) that ran at the strong weight are refined at it for
+        ``final_iterations`` (in place, with ``iters`` and ``conv``; new optimiser moments):
+        the strong prior chose the pose's mode, the keypoints are then matched within it.
+        The competing rows, at the final weight since their start, are left as they are
+        (running them on measured 3-4 mm worse on the held-out mocap bench).
+
+        Returns: the task dict at the final weight.
         """
         n_final = self._class_cfg.final_iterations
         tg = {**tg, "learned_pose_weight": self.learned_pose_weight_final}
-        if not self._annealing:
-            return st, tg, track, per
-        iters, conv, hyp = track
-        if n_final > 0:
-            st.reset_moments()
-            ones = torch.ones_like(tg["confidence"])
-            tr = self._optimise(st, tg, _POSE_VARS, self.config.lr_pose, n_final, ones)
-            iters = iters + tr.iterations
-            conv = conv & (tr.converged | (tr.iterations < n_final))
-        if start is None:
-            return st, tg, (iters, conv, hyp), per
-        start, start_iters = start
-        n_pose = self._class_cfg.pose_iterations
-        ones = torch.ones_like(tg["confidence"])
-        tr = self._optimise(start, tg, _POSE_VARS, self.config.lr_pose, n_pose, ones)
-        # each instance's problems: its strong-weight ones, then its final-weight ones
-        src = torch.arange(nb * per).reshape(nb, 1, per).expand(nb, 2, per).flatten()
-        weak = (torch.arange(nb)[:, None] * 2 * per + per + torch.arange(per)).flatten()
-        both = st.index(src)
-        both.assign(weak, start)
-        it2, cv2, hyp2 = iters[src], conv[src], hyp[src]
-        it2[weak] = start_iters + tr.iterations
-        cv2[weak] = tr.converged | (tr.iterations < n_pose)
-        return both, take_rows(tg, src, nb * per), (it2, cv2, hyp2), 2 * per
+        if not self._annealing or n_final <= 0 or len(strong) == 0:
+            return tg
+        n = st.x.shape[0]
+        sub = st.index(strong)
+        sub.reset_moments()
+        ones = torch.ones_like(tg["confidence"][strong])
+        tr = self._optimise(
+            sub, take_rows(tg, strong, n), _POSE_VARS, self.config.lr_pose, n_final, ones
+        )
+        st.assign(strong, sub)
+        iters[strong] += tr.iterations
+        conv[strong] &= tr.converged | (tr.iterations < n_final)
+        return tg
 
     def _rows_mask_energy(
         self, st: FitState, tg: dict, grid: CropGrid, grid_of: torch.Tensor, per: int
@@ -844,17 +869,13 @@ class BodyFitter:
         iters, hyp = iters[pick], start_of.gather(1, top).flatten()
         tg = take_rows(tg, pick, len(rep))
         n_pose = self._class_cfg.pose_iterations
-        start = None
-        if self._class_cfg.anneal_compete and self._annealing:
-            # competing problems: the placement, orientation and shape the strong prior chose,
-            # the body pose back at its start (the strong prior may have bent it already)
-            start = (st.index(torch.arange(nb * per)), iters.clone())
-            start[0].set("body_aa", body0[pick])
-            start[0].reset_moments()
+        st, tg, (iters, hyp), per, strong = self._with_competitors(
+            st, tg, body0[pick], (iters, hyp), nb, per
+        )
         tr = self._optimise(st, tg, _POSE_VARS, cfg.lr_pose, n_pose, ones, priors=True)
         iters += tr.iterations
         conv = tr.converged | (tr.iterations < n_pose)
-        st, tg, (iters, conv, hyp), per = self._anneal(st, start, tg, (iters, conv, hyp), nb, per)
+        tg = self._final_refinement(st, tg, strong, iters, conv)
         with torch.no_grad():
             e, _ = self._energy(st, tg, ones, priors=True)
         e = e.reshape(nb, per)

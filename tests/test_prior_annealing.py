@@ -79,22 +79,29 @@ def test_stages_take_the_strong_weight_then_the_final_one(tiny, prior, compete):
     out = fitter.fit(obs)
     assert all(r.status == "ok" for r in out.quality)
     cfg, nh = fitter._class_cfg, fitter.config.yaw_hypotheses
-    # rigid and selection on every hypothesis, pose+shape on the kept ones: strong weight;
-    # then the final stage on those, the pose+shape stage again from their start (competing),
-    # the silhouette stage of the masked instance (and its second problem, if any): final
-    assert [c[1:] for c in calls[:3]] == [
+    # rigid and selection on every hypothesis, pose+shape on the kept ones at the strong weight
+    # (with competing copies at the final weight, batched beside them); then the final stage
+    # on the strong-weight ones and the silhouette stage of the masked instance (and its
+    # second problem, if any): final weight
+    assert [c[1:] for c in calls[:2]] == [
         (cfg.rigid_iterations, STRONG),
         (fitter.config.select_iterations, STRONG),
-        (cfg.pose_iterations, STRONG),
     ]
     assert calls[0][0] == calls[1][0] == 3 * nh
-    kept = calls[2][0]
+    rows, iters, weight = calls[2]
+    assert iters == cfg.pose_iterations
+    if compete:  # each instance's kept problems, then as many competitors
+        kept = rows // 2
+        per = kept // 3
+        expect = torch.tensor(([STRONG] * per + [FINAL] * per) * 3, dtype=weight.dtype)
+        torch.testing.assert_close(weight, expect, rtol=0, atol=0)
+    else:
+        kept = rows
+        assert weight == STRONG
     assert calls[3] == (kept, cfg.final_iterations, FINAL)
-    if compete:
-        assert calls[4] == (kept, cfg.pose_iterations, FINAL)
-    sil = calls[5 if compete else 4]
+    sil = calls[4]
     assert sil[1:] == (fitter.config.silhouette_iterations, FINAL) and sil[0] in (1, 2)
-    assert len(calls) == (6 if compete else 5)
+    assert len(calls) == 5
 
 
 def test_energy_charges_the_learned_prior_at_the_task_weight(tiny, prior):
