@@ -218,6 +218,15 @@ class ClassSettings:
             "the prior charges until the joints around it settle)"
         },
     )
+    exemplar_starts: int = field(
+        default=0,
+        metadata={
+            "help": "starts from real poses (fitting.exemplar_starts; BodyFitter(exemplars=...), "
+            "by default the shipped motion-capture exemplars for SMPL-tree humans): per "
+            "instance, the exemplars whose projections best match the keypoints, this many "
+            "headings apart, join the yaw hypotheses (0: none)"
+        },
+    )
     posture_yaws: int = field(
         default=2,
         metadata={
@@ -246,6 +255,7 @@ def _human_settings() -> ClassSettings:
         shape_hypothesis_axes=1,
         select_with_mask=True,
         limb_flips=("upper_arm", "forearm"),
+        exemplar_starts=8,
     )
 
 

@@ -58,6 +58,7 @@ from fitting.alternatives import (
 )
 from fitting.camera import BODY_TO_CAMERA, project_perspective
 from fitting.config import LIMB_FLIP_STAGES, FitConfig
+from fitting.exemplar_starts import ExemplarSearch, default_exemplars
 from fitting.objective import (
     keypoint_term,
     sequence_triples,
@@ -81,7 +82,7 @@ _MIN_DEPTH = 0.05  # metres: closest a body may be placed by the closed-form ini
 _POSE_VARS = ("root_aa", "body_aa", "betas", "txy", "log_tz")
 #: ``FitQuality.posture`` of the plain yaw hypotheses (the rest pose: upright, standing) and of
 #: a given initialisation (e.g. the regressor's).
-REST_POSTURE, INIT_POSTURE = "stand", "init"
+REST_POSTURE, INIT_POSTURE, EXEMPLAR_POSTURE = "stand", "init", "exemplar"
 
 
 def yaw_hypotheses(n: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
@@ -156,6 +157,7 @@ class BodyFitter:
         joint_limits=None,
         pose_prior=None,
         postures=None,
+        exemplars=None,
     ) -> None:
         self.model = model
         self.config = config or FitConfig()
@@ -176,6 +178,10 @@ class BodyFitter:
         if stage not in LIMB_FLIP_STAGES:
             raise ValueError(f"limb_flip_stage {stage!r}: choose from {LIMB_FLIP_STAGES}")
         self._flip_stages = stage.split("+") if self._limb_chains else []
+        self._exemplars = None
+        if self._class_cfg.exemplar_starts > 0:
+            ex = default_exemplars(model) if exemplars is None else exemplars
+            self._exemplars = None if ex is None else ExemplarSearch(model, ex)
 
     @property
     def learned_pose_weight(self) -> float:
@@ -532,7 +538,10 @@ class BodyFitter:
                 return INIT_POSTURE
             start -= 1
         k = start // self.config.yaw_hypotheses
-        return REST_POSTURE if k == 0 else self.postures[k - 1].name
+        postures = self.postures if self._class_cfg.posture_yaws > 0 else []
+        if k > len(postures):
+            return EXEMPLAR_POSTURE
+        return REST_POSTURE if k == 0 else postures[k - 1].name
 
     def _choose_limb_flips(self, st: FitState, tg: dict) -> torch.Tensor:
         """Depth-flip alternatives of the limbs (:mod:`fitting.alternatives`), in place.
@@ -749,11 +758,18 @@ class BodyFitter:
         if init is not None:  # the learned start replaces or joins the others
             hyps = torch.cat([axis_angle_to_matrix(init.pose[vidx, 0].to(dt))[:, None], hyps], 1)
             hyps = hyps[:, : len(group)]
+        body_h = body_starts[None].expand(nb, -1, -1, -1)
+        if self._exemplars is not None and (init is None or cfg.init_with_hypotheses):
+            m = self._class_cfg.exemplar_starts
+            ex_roots, ex_body, _ = self._exemplars.starts(obs.layout, kp[vidx], conf[vidx], m)
+            hyps = torch.cat([hyps, ex_roots], 1)
+            body_h = torch.cat([body_h, ex_body.to(dt)], 1)
+            group = torch.cat([group, torch.zeros(ex_roots.shape[1], dtype=torch.long)])
         nh = hyps.shape[1]
         rep = vidx.repeat_interleave(nh)  # instance index of each problem
         cls = obs.class_index[rep] if obs.class_index is not None else None
         betas0 = self.priors.initial_betas(cls, len(rep))
-        body0 = body_starts[None].expand(nb, -1, -1, -1).reshape(len(rep), -1, 3).clone()
+        body0 = body_h.reshape(len(rep), -1, 3).clone()
         if init is not None:  # hypothesis 0 of each instance starts from the given parameters
             first = torch.arange(nb) * nh
             betas0[first] = init.betas[vidx].to(dt)
