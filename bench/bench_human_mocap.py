@@ -13,8 +13,11 @@ joints (``priors.mocap.shape_fit``; ``--truth-shape mean`` keeps the mean shape)
 looks at it from a uniform yaw, 0-25 degrees down, 3-8 m away, f =
 1.5·max(H, W) on a 1000x1000 image (:mod:`fitting.mocap_views`); keypoints get 2 px noise;
 no masks. Inputs: COCO-17, the 12 limb joints (``h36m17`` keypoints of hips, knees, ankles,
-shoulders, elbows, wrists; the others unlabelled) and BODY-25. Each is fitted with the
-standard fitter and fit.py's default priors (``fitting.defaults.model_priors``; keypoint
+shoulders, elbows, wrists; the others unlabelled) and BODY-25, all projected from the truth
+body; and ``limbs12-mocap``: the 12 limb joints projected from the MOCAP joint positions
+themselves (no body model in the input: its proportions are CMU's skeleton's, which the
+fitter's body can only approach; :func:`fitting.mocap_views.observe_points`). Each is fitted
+with the standard fitter and fit.py's default priors (``fitting.defaults.model_priors``; keypoint
 initialisation, since there is no image for the regressor), or with --human-pose-prior.
 
 Scores, per input (mean and median over poses):
@@ -43,7 +46,13 @@ from bodymodels import BodyModel, load_model
 from fitting import BodyFitter, FitConfig
 from fitting.defaults import model_priors
 from fitting.metrics import pa_mpjpe
-from fitting.mocap_views import LIMB_ORDER, facing_flips, look_down_cameras, observe_posed_bodies
+from fitting.mocap_views import (
+    LIMB_ORDER,
+    facing_flips,
+    look_down_cameras,
+    observe_points,
+    observe_posed_bodies,
+)
 from priors.mocap import RetargetConfig, load_sources, retarget_clips, split_clips
 from priors.mocap.shape_fit import fit_clip_betas
 
@@ -54,6 +63,7 @@ INPUTS = {
     "coco17": ("coco17", None),
     "limbs12": ("h36m17", LIMB_ORDER),
     "body25": ("body25", None),
+    "limbs12-mocap": ("h36m17", LIMB_ORDER),  # projected from the mocap joints themselves
 }
 IMAGE_SIZE = (1000, 1000)  # (H, W) pixels
 NOISE_PX = 2.0
@@ -164,6 +174,12 @@ def main() -> None:
             model, pose, layout, rot, dist, torch.Generator().manual_seed(20_000 + args.seed),
             IMAGE_SIZE, noise_px=NOISE_PX, keep=keep, betas=betas,
         )  # fmt: skip
+        if name.endswith("-mocap"):  # the mocap's root on the optical axis at the distance
+            at = torch.stack([torch.zeros_like(dist), torch.zeros_like(dist), dist], -1)
+            obs = observe_points(
+                mocap_cam + at[:, None], layout, LIMB_ORDER,
+                torch.Generator().manual_seed(20_000 + args.seed), IMAGE_SIZE, noise_px=NOISE_PX,
+            )  # fmt: skip
         t0 = time.perf_counter()
         fit_j, kp_err = [], []
         for s in range(0, n, args.batch):

@@ -246,7 +246,7 @@ def _human_settings() -> ClassSettings:
     return ClassSettings(
         rigid_iterations=40,
         keep_hypotheses=1,
-        pose_iterations=130,
+        pose_iterations=80,
         pose_prior=1e-2,
         learned_pose_prior=1e-3,
         learned_pose_prior_final=1e-4,
@@ -255,7 +255,7 @@ def _human_settings() -> ClassSettings:
         shape_hypothesis_axes=1,
         select_with_mask=True,
         limb_flips=("upper_arm", "forearm"),
-        exemplar_starts=8,
+        exemplar_starts=4,
     )
 
 
@@ -285,8 +285,12 @@ class FitConfig:
         metadata={
             "help": "humans: 40 rigid iterations (the torso fixes the orientation; 10 raised "
             "flips 1 -> 3%); 1 hypothesis finished (their keypoints leave depth ambiguities the "
-            "objective cannot rank: 2 raised flips 2 -> 3%); 130 pose iterations and pose prior "
-            "1e-2 for real COCO people (pseudo-label acceptance: 100 iterations 9/14, 130 11/14; "
+            "objective cannot rank: 2 raised flips 2 -> 3%); 4 exemplar starts (real poses matched "
+            "to the keypoints; held-out mocap bench, 60 poses, PA-MPJPE COCO-17 90.0 -> 64.4 mm, "
+            "12 limb joints 93.2 -> 63.2 mm; 8 starts the same); 80 pose iterations since then "
+            "(130 before: real COCO pseudo-label acceptance 100 iterations 9/14, 130 11/14; with "
+            "the exemplar starts 80 and 130 both 11/14, mocap bench unchanged) and pose prior "
+            "1e-2 for real COCO people ("
             "prior 3e-2 fits synthetic people better, 63 -> 60 mm, but accepts 8/14); no outline "
             "term (their keypoints pin every limb: synthetic PA-MPJPE 63.1 -> 63.5 mm with weight "
             "3, and one more real COCO person rejected); shape restarts along the leading axis: "

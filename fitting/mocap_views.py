@@ -33,6 +33,7 @@ __all__ = [
     "LIMB_ORDER",
     "facing_flips",
     "look_down_cameras",
+    "observe_points",
     "observe_posed_bodies",
     "torso_facing",
 ]
@@ -126,10 +127,55 @@ def observe_posed_bodies(
         transl = torch.stack([torch.zeros_like(distance), torch.zeros_like(distance), distance], -1)
         transl = transl.to(dt) - pelvis
         kp3d, joints = model.keypoints(layout, betas.to(mdt), cam_pose.to(mdt), transl.to(mdt))
+    defined = model.keypoint_defined(layout).to(dt).expand(b, -1).clone()
+    obs = _observe(kp3d.to(dt), defined, layout, focal, gen, image_size, noise_px, keep)
+    return obs, BodyParams(betas, cam_pose, transl, focal), joints.to(dt)
+
+
+def observe_points(
+    points: torch.Tensor,
+    layout: str,
+    names: tuple[str, ...],
+    gen: torch.Generator,
+    image_size: tuple[int, int] = (1000, 1000),
+    focal_factor: float = 1.5,
+    noise_px: float = 2.0,
+) -> Observations:
+    """Keypoint observations of 3D points that are not a body model's (motion-capture joints
+    themselves): the keypoints ``names`` of ``layout`` labelled, the rest not.
+
+    Args:
+        points: (B,K,3) camera frame metres, the keypoints ``names`` (K,) in that order.
+        layout: the layout the observations are in (it must hold every name).
+        names: which keypoint of the layout each point is.
+        gen, image_size, focal_factor, noise_px: as :func:`observe_posed_bodies`.
+    """
+    dt = torch.float64
+    lay = get_layout(layout).names
+    unknown = sorted(set(names) - set(lay))
+    if unknown:
+        raise ValueError(f"layout {layout!r} has no keypoints {unknown}")
+    b = points.shape[0]
+    full = torch.zeros(b, len(lay), 3, dtype=dt)
+    full[..., 2] = 1.0  # unlabelled slots: any point in front of the camera
+    idx = [lay.index(n) for n in names]
+    full[:, idx] = points.to(dt)
+    defined = torch.zeros(b, len(lay), dtype=dt)
+    defined[:, idx] = 1.0
+    focal = torch.full((b,), focal_factor * max(image_size), dtype=dt)
+    return _observe(full, defined, layout, focal, gen, image_size, noise_px, None)
+
+
+def _observe(kp3d, defined, layout, focal, gen, image_size, noise_px, keep) -> Observations:
+    """Observations of camera-frame keypoints ``kp3d`` (B,K,3) metres of ``layout``, labelled
+    where ``defined`` (B,K), kept and projected inside the image in front of the camera."""
+    dt = torch.float64
+    b = kp3d.shape[0]
+    h, w = image_size
     principal = torch.tensor([w / 2, h / 2], dtype=dt).expand(b, 2)
-    px, depth = project_perspective(kp3d.to(dt), focal, principal)
+    px, depth = project_perspective(kp3d, focal, principal)
     px = px + torch.randn(px.shape, generator=gen, dtype=dt) * noise_px
-    conf = model.keypoint_defined(layout).to(dt).expand(b, -1).clone()
+    conf = defined.clone()
     if keep is not None:
         names = get_layout(layout).names
         unknown = sorted(set(keep) - set(names))
@@ -142,12 +188,11 @@ def observe_posed_bodies(
     big = torch.finfo(dt).max
     lo = torch.where(lab[..., None], px, big).amin(1)
     hi = torch.where(lab[..., None], px, -big).amax(1)
-    obs = Observations(
+    return Observations(
         layout=layout, keypoints=px, confidence=conf,
         image_size=torch.tensor([h, w], dtype=dt).expand(b, 2).clone(),
         bbox=torch.cat([lo, hi - lo], -1), masks=[None] * b,
     )  # fmt: skip
-    return obs, BodyParams(betas, cam_pose, transl, focal), joints.to(dt)
 
 
 def torso_facing(limbs: torch.Tensor) -> torch.Tensor:

@@ -19,7 +19,7 @@ joint frames.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -32,16 +32,39 @@ from priors.joint_limits import model_frame_rotation
 from priors.shape import PriorModelMismatchError
 
 __all__ = [
+    "ExemplarConfig",
     "PoseExemplars",
     "build_exemplars",
     "load_exemplars",
     "load_exemplars_for_model",
+    "mirror_poses",
     "remove_heading",
     "save_exemplars",
     "select_exemplars",
 ]
 
 _FORMAT = "demr-pose-exemplars-1"
+
+
+@dataclass
+class ExemplarConfig:
+    """How exemplars are chosen from a retargeted motion-capture dataset."""
+
+    count: int = field(
+        default=2000,
+        metadata={
+            "help": "exemplars kept (the held-out mocap bench: 2000 and 4000 the same; the "
+            "search costs count x 48 viewpoints x keypoints per image)"
+        },
+    )
+    seed: int = field(default=0, metadata={"help": "first pick of the farthest-point sampling"})
+    mirror: bool = field(
+        default=True,
+        metadata={
+            "help": "sample from the train frames and their left-right mirror images (held-out "
+            "bench COCO-17 69.2 -> 67.9 mm)"
+        },
+    )
 
 
 @dataclass(frozen=True)
@@ -147,17 +170,34 @@ def load_exemplars_for_model(path: str | Path, model) -> PoseExemplars:
     return PoseExemplars(ex.root, ex.body @ rot.T, ex.joint_names, ex.source)
 
 
-def build_exemplars(dataset, model, n: int = 2000, seed: int = 0) -> PoseExemplars:
-    """``n`` exemplars from the train frames of a retargeted dataset.
+def mirror_poses(poses: np.ndarray, joint_names: tuple[str, ...]) -> np.ndarray:
+    """The mirror images (T,J,3) of poses (T,J,3) axis-angle across the body's sagittal
+    plane (x -> -x in the body frame, +X the subject's left): left and right joints
+    (``left_*`` / ``right_*``) swap, and each rotation ``(x, y, z)`` becomes ``(x, -y, -z)``.
+    Exact for a model whose rest pose is left-right symmetric."""
+    names = list(joint_names)
+    perm = []
+    for n in names:
+        twin = n.replace("left_", "right_") if n.startswith("left_") else n
+        twin = n.replace("right_", "left_") if n.startswith("right_") else twin
+        perm.append(names.index(twin) if twin in names else names.index(n))
+    out = poses[:, perm].copy()
+    out[..., 1:] *= -1.0
+    return out
+
+
+def build_exemplars(dataset, model, config: ExemplarConfig | None = None) -> PoseExemplars:
+    """Exemplars from the train frames of a retargeted dataset.
 
     Args:
         dataset: a :class:`priors.build_mocap.MocapPoses` (``read_mocap_dataset``), retargeted
             onto ``model``'s tree.
         model: the :class:`bodymodels.BodyModel` whose joints at the mean shape the spread is
             measured on.
-        n: exemplars kept (all train frames when there are fewer).
-        seed: the first pick of the farthest-point sampling.
+        config: count, seed, mirroring (:func:`mirror_poses`: a left-handed throw is as
+            likely as the right-handed one recorded); all train frames when there are fewer.
     """
+    config = config or ExemplarConfig()
     names = tuple(model.joint_names)
     if dataset.joint_names and tuple(dataset.joint_names) != names:
         raise PriorModelMismatchError(
@@ -168,6 +208,8 @@ def build_exemplars(dataset, model, n: int = 2000, seed: int = 0) -> PoseExempla
     if len(rows) == 0:
         raise ValueError(f"{dataset.path}: no train frames")
     poses = dataset.poses[rows].copy()
+    if config.mirror:
+        poses = np.concatenate([poses, mirror_poses(poses, names)])
     poses[:, 0] = remove_heading(poses[:, 0])
     dt = model.v_template.dtype
     none = torch.zeros(0, dtype=torch.long)
@@ -177,6 +219,7 @@ def build_exemplars(dataset, model, n: int = 2000, seed: int = 0) -> PoseExempla
             p = torch.as_tensor(poses[s : s + 4096], dtype=dt)
             j = model(pose=p, vertex_ids=none).joints
             joints.append((j - j[:, :1]).double().numpy())
-    keep = select_exemplars(np.concatenate(joints), n, seed)
-    source = f"{len(keep)} of {len(rows)} train frames of {Path(dataset.path).name}"
+    keep = select_exemplars(np.concatenate(joints), config.count, config.seed)
+    what = "train frames and their mirror images" if config.mirror else "train frames"
+    source = f"{len(keep)} of {len(poses)} {what} of {Path(dataset.path).name}"
     return PoseExemplars(poses[keep, 0], poses[keep, 1:], names, source)

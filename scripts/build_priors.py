@@ -27,6 +27,10 @@ Subcommands:
   human-pose-prior DATASET
                  a human pose prior (8-component mixture, or a normalizing flow) from the
                  train clips of a retargeted motion-capture dataset (priors.build_mocap)
+  human-exemplars DATASET
+                 real poses from the train clips of a retargeted motion-capture dataset, the
+                 human fitter's exemplar starts (priors.exemplars, fitting.exemplar_starts)
+                 -> priors/data/demr_human_pose_exemplars.npz
 
 Every subcommand prints a per-class summary table (samples, shrinkage, condition number,
 held-out log-likelihood against the pooled prior) and can write a plot of the classes'
@@ -48,6 +52,7 @@ Examples:
       --units in --model SMPL_NEUTRAL.pkl --out my_poses.npz
   python scripts/build_priors.py human-pose-prior mocap_builtin_human.npz --prior flow \
       --out priors/data/demr_human_pose_prior.npz
+  python scripts/build_priors.py human-exemplars mocap_builtin_human.npz
 """
 
 from __future__ import annotations
@@ -296,6 +301,19 @@ def cmd_human_pose_prior(args) -> None:
         print(f"wrote {args.report_json}")
 
 
+def cmd_human_exemplars(args) -> None:
+    from bodymodels.model import BodyModel
+    from priors.build_mocap import read_mocap_dataset
+    from priors.exemplars import ExemplarConfig, build_exemplars, save_exemplars
+
+    _, _, data = _model(args.model)
+    ex = build_exemplars(
+        read_mocap_dataset(args.dataset), BodyModel(data), config_from_args(ExemplarConfig, args)
+    )
+    save_exemplars(args.out, ex)
+    print(f"wrote {args.out}: {ex.source}")
+
+
 def cmd_smal_official(args) -> None:
     if args.data:
         rec = smal_shape_record(args.data, args.num_betas, args.eig_floor_official)
@@ -491,6 +509,17 @@ def build_parser() -> argparse.ArgumentParser:
     add_config_arguments(hp, MocapPriorConfig)
     add_config_arguments(hp, FlowTrainConfig, prefix="flow.")
     hp.set_defaults(func=cmd_human_pose_prior)
+    from priors.exemplars import ExemplarConfig
+    from priors.io import DEFAULT_HUMAN_EXEMPLARS_FILE
+
+    he = sub.add_parser("human-exemplars", help="the human fitter's exemplar starts (real poses)")
+    he.add_argument("dataset", help="retargeted dataset .npz (poses, clip, split; human-mocap)")
+    he.add_argument("--out", default=str(DEFAULT_HUMAN_EXEMPLARS_FILE),
+                    help="output exemplars .npz (default: %(default)s)")  # fmt: skip
+    he.add_argument("--model", default="builtin_human",
+                    help="the SMPL-tree model the dataset was retargeted onto")  # fmt: skip
+    add_config_arguments(he, ExemplarConfig)
+    he.set_defaults(func=cmd_human_exemplars)
     return p
 
 
