@@ -199,7 +199,9 @@ class ClassSettings:
         default=(),
         metadata={
             "help": "limb bones whose depth flips are tried (upper_arm, forearm, thigh, shin; "
-            "humans: the arms, see FitConfig.human; "
+            "none by default: with the humans' exemplar starts the arm flips changed no fit of "
+            "the held-out mocap bench, 0.0 mm, and 0.02 px on the real COCO people, for 8% of a "
+            "one-image fit; before them they bought 1-2 mm; "
             "fitting.alternatives): the child joint moved along its camera ray to the other "
             "side of its bone's sphere, keeping the 2D exactly; per limb the alternative with "
             "the lowest objective (keypoints and priors) is kept, if lower"
@@ -254,7 +256,6 @@ def _human_settings() -> ClassSettings:
         joint_limits=None,
         shape_hypothesis_axes=1,
         select_with_mask=True,
-        limb_flips=("upper_arm", "forearm"),
         exemplar_starts=4,
     )
 

@@ -614,6 +614,8 @@ def shipped_priors(prior_type: str = "shape") -> dict[str, Path]:
     for path in sorted(PRIOR_DATA_DIR.glob("*.npz")):
         try:
             with np.load(path, allow_pickle=False) as z:
+                if "prior_type" not in z.files:  # another shipped file (pose exemplars)
+                    continue
                 if str(z["prior_type"]) == prior_type:
                     out.setdefault(str(z["model_name"]), path)
         except (OSError, KeyError, ValueError, zipfile.BadZipFile):

@@ -262,3 +262,12 @@ def test_build_exemplars_from_a_dataset(human):
     quad = BodyModel(load_model("builtin_quadruped"))
     with pytest.raises(PriorModelMismatchError, match="toy.npz"):
         build_exemplars(ds, quad)
+
+
+def test_shipped_exemplars_are_not_taken_for_a_broken_prior_file(caplog):
+    from priors.io import shipped_priors
+
+    with caplog.at_level("WARNING", logger="priors.io"):
+        for kind in ("shape", "pose"):
+            assert DEFAULT_HUMAN_EXEMPLARS_FILE not in shipped_priors(kind).values()
+    assert "unreadable" not in caplog.text
