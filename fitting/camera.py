@@ -29,6 +29,7 @@ __all__ = [
     "project_weak_perspective",
     "weak_perspective_to_translation",
     "translation_to_weak_perspective",
+    "world_to_camera",
 ]
 
 #: Rotation taking the body frame (Y up, facing +Z) to an upright body facing the camera.
@@ -116,3 +117,16 @@ def translation_to_weak_perspective(
 def fov_to_focal(fov_deg: float, size_px: float) -> float:
     """Focal length in pixels for a field of view (degrees) across ``size_px`` pixels."""
     return 0.5 * size_px / math.tan(math.radians(fov_deg) / 2)
+
+
+def world_to_camera(yaw: torch.Tensor, tilt: torch.Tensor) -> torch.Tensor:
+    """(N,3,3) rotations from the world frame (+Y up) to the camera frame (+X right, +Y down,
+    +Z forward) of a camera at heading ``yaw`` (N,) radians about the vertical, its optical
+    axis tilted down by ``tilt`` (N,) radians."""
+    fwd = torch.stack(
+        [torch.sin(yaw) * torch.cos(tilt), -torch.sin(tilt), torch.cos(yaw) * torch.cos(tilt)], -1
+    )
+    down = fwd.new_tensor([0.0, -1.0, 0.0]).expand_as(fwd)
+    right = torch.nn.functional.normalize(torch.cross(down, fwd, dim=-1), dim=-1)
+    cam_down = torch.cross(fwd, right, dim=-1)
+    return torch.stack([right, cam_down, fwd], dim=1)

@@ -22,6 +22,7 @@ import torch
 from bodymodels import BodyModel
 from bodymodels.rotations import axis_angle_to_matrix
 from bodymodels.skeletons import SMPL_JOINT_NAMES
+from fitting.camera import world_to_camera
 from priors.exemplars import PoseExemplars, load_exemplars_for_model
 from priors.io import DEFAULT_HUMAN_EXEMPLARS_FILE
 
@@ -31,7 +32,6 @@ __all__ = [
     "YAW_STEPS",
     "ExemplarSearch",
     "default_exemplars",
-    "world_to_camera",
 ]
 
 #: headings searched, evenly over 360° (15° apart)
@@ -41,19 +41,6 @@ TILTS_DEG = (0.0, 15.0)
 #: smallest heading difference between two starts, degrees (the front/back and side
 #: ambiguities are far apart in heading; neighbouring headings refine alike)
 MIN_HEADING_SEPARATION_DEG = 30.0
-
-
-def world_to_camera(yaw: torch.Tensor, tilt: torch.Tensor) -> torch.Tensor:
-    """(N,3,3) rotations from the world frame (+Y up) to the camera frame (+X right, +Y down,
-    +Z forward) of a camera at heading ``yaw`` (N,) radians about the vertical, its optical
-    axis tilted down by ``tilt`` (N,) radians."""
-    fwd = torch.stack(
-        [torch.sin(yaw) * torch.cos(tilt), -torch.sin(tilt), torch.cos(yaw) * torch.cos(tilt)], -1
-    )
-    down = fwd.new_tensor([0.0, -1.0, 0.0]).expand_as(fwd)
-    right = torch.nn.functional.normalize(torch.cross(down, fwd, dim=-1), dim=-1)
-    cam_down = torch.cross(fwd, right, dim=-1)
-    return torch.stack([right, cam_down, fwd], dim=1)
 
 
 class ExemplarSearch:

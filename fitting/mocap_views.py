@@ -25,7 +25,7 @@ import torch.nn.functional as F
 from bodymodels.layouts import get_layout
 from bodymodels.model import BodyModel
 from bodymodels.rotations import axis_angle_to_matrix, matrix_to_axis_angle
-from fitting.camera import project_perspective
+from fitting.camera import project_perspective, world_to_camera
 from fitting.problem import BodyParams, Observations
 
 __all__ = [
@@ -72,13 +72,7 @@ def look_down_cameras(
     yaw = u[:, 0] * 2 * math.pi
     tilt = torch.deg2rad(tilt_deg[0] + u[:, 1] * (tilt_deg[1] - tilt_deg[0]))
     dist = distance_m[0] + u[:, 2] * (distance_m[1] - distance_m[0])
-    fwd = torch.stack(
-        [torch.sin(yaw) * torch.cos(tilt), -torch.sin(tilt), torch.cos(yaw) * torch.cos(tilt)], -1
-    )
-    down = fwd.new_tensor([0.0, -1.0, 0.0]).expand_as(fwd)
-    right = F.normalize(torch.cross(down, fwd, dim=-1), dim=-1)
-    cam_down = torch.cross(fwd, right, dim=-1)
-    return torch.stack([right, cam_down, fwd], dim=1), dist
+    return world_to_camera(yaw, tilt), dist
 
 
 def observe_posed_bodies(

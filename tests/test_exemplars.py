@@ -15,13 +15,12 @@ import torch
 from bodymodels import BodyModel, load_model
 from bodymodels.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from fitting import BodyFitter, FitConfig
-from fitting.camera import project_perspective
+from fitting.camera import project_perspective, world_to_camera
 from fitting.defaults import model_priors
 from fitting.exemplar_starts import (
     YAW_STEPS,
     ExemplarSearch,
     default_exemplars,
-    world_to_camera,
 )
 from fitting.metrics import pa_mpjpe
 from fitting.problem import Observations
