@@ -47,9 +47,20 @@ Validation clips, COCO-17 / 12 limb joints: 71.7 / 76.9 mm (one weight of 1e-4: 
 annealing without the competing problems 70.9 / 74.9); the 12 real COCO people 2.88 px (one
 weight of 1e-4: 3.33; annealing without them: 6.30, the sitting and crouching people 28 and
 22 px off); the 5 MPII people 7.73 px (9.22; 12.81). Held-out clips (n=60, seed 0):
-89.9 / 93.3 mm (one weight of 1e-4: 112.6 / 124.5). The annealed fit costs ~2x the
-one-weight fit's time (one-image keypoint-only fit, best of 12: 1.73 -> 3.68 s; without the
-competing problems 2.15 s). ``bench/results/human_pose_prior.txt`` has the table.
+89.9 / 93.3 mm (one weight of 1e-4: 112.6 / 124.5). ``bench/results/human_pose_prior.txt``
+has the table. The competing problems now run batched beside the strong-weight ones in the one
+pose+shape stage (the same results; a one-image keypoint-only fit 2.63 -> 1.54 s then).
+
+Since the exemplar starts (``exemplar_starts``; they settle the limbs' depth order and the
+facing, which the strong weight had to do before) the final weight is 3e-4 with the prior
+made robust (``learned_pose_robust`` 30 nats: held-out poses score ~68 nats on average, so a
+pose deep in the prior's tails costs a bounded extra). Held-out clips, COCO-17 / 12 limb
+joints / 12 limb joints projected from the mocap itself: n=60 seed 0 64.0 / 60.1 / 66.6 mm
+(1e-4, not robust) -> 62.3 / 58.6 / 67.7; n=100 seed 1 67.9 / 65.8 / 74.1 -> 66.2 / 64.7 /
+73.1; the 12 COCO people 2.93 -> 2.62 px, the 5 MPII people 6.22 -> 5.82 px, COCO
+pseudo-label acceptance 11/14 both. 3e-4 without the robust form bent two COCO people into
+the prior's poses (6.41 px); robust at 1e-4 fitted the bench worse (69.5 / 66.0 / 76.5, seed
+1); one robust weight of 1e-3, no annealing: COCO 4.98 px.
 """
 
 from __future__ import annotations
@@ -251,7 +262,8 @@ def _human_settings() -> ClassSettings:
         pose_iterations=80,
         pose_prior=1e-2,
         learned_pose_prior=1e-3,
-        learned_pose_prior_final=1e-4,
+        learned_pose_prior_final=3e-4,
+        learned_pose_robust=30.0,
         outline=0.0,
         joint_limits=None,
         shape_hypothesis_axes=1,

@@ -207,12 +207,12 @@ def test_search_recovers_a_known_pose_and_heading_from_its_own_view(human, shipp
 
 
 def test_fit_from_exemplar_starts_recovers_a_real_pose(human, shipped):
-    """Fit a real pose (an exemplar) from its keypoints: with the exemplar starts it is found
-    (the rest-pose starts alone land elsewhere for this arm-raised, bent pose)."""
+    """Fit real poses (two exemplars) from their keypoints: with the exemplar starts both are
+    found; the rest-pose starts alone land far from the second."""
     shape, limits, pose_prior = model_priors(human, None, None)
     cfg = dataclasses.replace(FitConfig(), silhouette_iterations=0)
     gen = torch.Generator().manual_seed(0)
-    ks = [100, 900]
+    ks = [1500, 1900]
     pxs, truths = [], []
     for i, k in enumerate(ks):
         root = axis_angle_to_matrix(torch.as_tensor(shipped.root[k]))
@@ -238,8 +238,8 @@ def test_fit_from_exemplar_starts_recovers_a_real_pose(human, shipped):
     assert all(q.posture != "exemplar" for q in out0.quality)
     f0 = out0.joints_3d.double()
     err0 = pa_mpjpe(f0 - f0[:, :1], truth - truth[:, :1]) * 1000
-    # measured: 20.8 / 16.1 mm with the exemplar starts, 74.4 / 23.9 mm without
-    assert float(err.max()) < 30.0 and float(err0[0]) > 2 * float(err[0])
+    # measured: 23.8 / 17.8 mm with the exemplar starts, 23.5 / 108.5 mm without
+    assert float(err.max()) < 30.0 and float(err0.max()) > 3 * float(err.max())
 
 
 def test_build_exemplars_from_a_dataset(human):

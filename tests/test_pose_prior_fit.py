@@ -56,7 +56,10 @@ def test_pose_energy_is_l2_off_the_prior_and_mahalanobis_on_it(tiny):
     a = rng.normal(size=(6, 6))
     cov, mean = a @ a.T * 0.05 + 0.01 * np.eye(6), rng.normal(size=6) * 0.2
     prior = GaussianPosePrior(mean, cov, [1, 3], num_joints=4, dtype=torch.float64)
-    fitter = BodyFitter(tiny, FitConfig(), pose_prior=prior)
+    cfg = FitConfig()
+    for name in ("human", "quadruped"):  # the energy itself, not its robust form
+        setattr(cfg, name, dataclasses.replace(getattr(cfg, name), learned_pose_robust=0.0))
+    fitter = BodyFitter(tiny, cfg, pose_prior=prior)
     body = torch.tensor(rng.normal(size=(5, 3, 3)) * 0.3)
     terms = fitter.priors.pose_terms(body)
     np.testing.assert_allclose(terms["pose"], (body[:, 1] ** 2).sum(-1), rtol=1e-12)

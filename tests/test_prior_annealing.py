@@ -187,8 +187,8 @@ def test_mimic_fitters_keep_one_weight_the_final_one():
     cfg.quadruped.learned_pose_prior = 3e-2
     pipe = DeMRFitter(models, cfg)
     human = pipe.fitters["human"]
-    assert (human.learned_pose_weight, human.learned_pose_weight_final) == (1e-3, 1e-4)
+    assert (human.learned_pose_weight, human.learned_pose_weight_final) == (1e-3, 3e-4)
     mimic = pipe.mimic_fitters["human"]
-    assert (mimic.learned_pose_weight, mimic.learned_pose_weight_final) == (1e-4, 1e-4)
+    assert (mimic.learned_pose_weight, mimic.learned_pose_weight_final) == (3e-4, 3e-4)
     quad = pipe.mimic_fitters["quadruped"]
     assert (quad.learned_pose_weight, quad.learned_pose_weight_final) == (3e-2, 3e-2)
