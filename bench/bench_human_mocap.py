@@ -28,6 +28,10 @@ Scores, per input (mean and median over poses):
 - PA-MPJPE against the truth body's limb joints;
 - flips: the fit's torso (hips and shoulders) faces more than 90 degrees away from the
   mocap's, in the camera frame (:func:`fitting.mocap_views.facing_flips`).
+``--set KEY=VALUE`` (repeatable) changes a FitConfig setting of the fits; the previous
+release's human settings: ``--set human.exemplar_starts=0 --set human.pose_iterations=130
+--set human.learned_pose_prior_final=1e-4 --set human.learned_pose_robust=0.0 --set
+'human.limb_flips=("upper_arm","forearm")'``.
 Appends to bench/results/human_mocap.txt.
 """
 
@@ -40,7 +44,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from timing import append_results, run_header  # bench/timing.py (this folder is on sys.path)
+from timing import (  # bench/timing.py (this folder is on sys.path)
+    append_results,
+    apply_overrides,
+    run_header,
+)
 
 from bodymodels import BodyModel, load_model
 from fitting import BodyFitter, FitConfig
@@ -123,6 +131,9 @@ def main() -> None:
         help="truth body shape: fitted per clip to the mocap limbs, or the mean",
     )
     ap.add_argument("--threads", type=int, default=1, help="torch threads")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="FitConfig setting for the fits, repeatable (e.g. "
+                         "human.exemplar_starts=0)")  # fmt: skip
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     t_start = time.perf_counter()
@@ -153,12 +164,13 @@ def main() -> None:
     rot, dist = look_down_cameras(n, gen)
     mocap_cam = torch.einsum("bij,bkj->bki", rot, mocap)
     shape, limits, pose_prior = model_priors(model, None, args.human_pose_prior)
-    cfg = dataclasses.replace(FitConfig(), silhouette_iterations=0)
+    cfg = apply_overrides(dataclasses.replace(FitConfig(), silhouette_iterations=0), args.set)
     fitter = BodyFitter(model, cfg, shape, limits, pose_prior)
     lines = [
         run_header(
             f"bench_human_mocap n={n} seed={args.seed} model={model.name} "
-            f"pose_prior={args.human_pose_prior or 'default'} image={IMAGE_SIZE[1]}x"
+            f"pose_prior={args.human_pose_prior or 'default'} set={','.join(args.set) or '-'} "
+            f"image={IMAGE_SIZE[1]}x"
             f"{IMAGE_SIZE[0]} noise={NOISE_PX}px yaw=uniform tilt=0-25deg dist=3-8m f=1.5max(H,W)"
         ),
         f"poses: {n} held-out frames ({int((kind == 'positions').sum())} positions-npz, "

@@ -39,3 +39,28 @@ def append_results(name: str, lines: list[str], echo: bool = True) -> None:
     RESULTS.mkdir(exist_ok=True)
     with (RESULTS / name).open("a") as fh:
         fh.write(text + "\n")
+
+
+def apply_overrides(config, settings: list[str]):
+    """``config`` (a dataclass, e.g. ``FitConfig``) with ``KEY=VALUE`` settings applied in
+    place and returned: dotted keys reach nested dataclasses (``human.exemplar_starts=0``,
+    ``weights.keypoints=2``); values are Python literals (``()``, ``3e-4``, ``False``)."""
+    import ast
+    import dataclasses
+
+    for item in settings:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--set {item!r}: expected KEY=VALUE")
+        *path, name = key.strip().split(".")
+        obj = config
+        for p in path:
+            obj = getattr(obj, p)
+        if name not in {f.name for f in dataclasses.fields(obj)}:
+            raise SystemExit(f"--set {item!r}: {type(obj).__name__} has no field {name!r}")
+        try:
+            parsed = ast.literal_eval(value.strip())
+        except (ValueError, SyntaxError):
+            parsed = value.strip()
+        setattr(obj, name, parsed)
+    return config
