@@ -250,7 +250,7 @@ class BodyFitter(FitterStages):
             pr = self.priors
             terms["shape"] = pr.shape_energy(st.betas, tg["class_index"], tg["class_probs"])
             terms.update(pr.pose_terms(st.body_aa))
-            terms["limits"] = pr.limit_energy(st.body_aa)
+            terms["limits"] = pr.limit_energy(st.body_aa, rot[:, 1:])
             total = (
                 total
                 + w.shape_prior * terms["shape"]

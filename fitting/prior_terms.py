@@ -196,9 +196,19 @@ class FitPriors:
         step = sigma * axes
         return torch.cat([step, -step], dim=1)
 
-    def limit_energy(self, body_aa: torch.Tensor) -> torch.Tensor:
-        """(N,) joint-limit energy of (N,J-1,3) local axis-angle (0 without limits)."""
+    def limit_energy(
+        self, body_aa: torch.Tensor, body_rot: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """(N,) joint-limit energy of (N,J-1,3) local axis-angle (0 without limits).
+
+        ``body_rot`` (N,J-1,3,3): the same rotations as matrices, when the caller has them;
+        limits that read angles from matrices (``energy_from_matrices``) then skip their own
+        Rodrigues (the same value)."""
         if self.joint_limits is None:
             return torch.zeros(body_aa.shape[0], dtype=body_aa.dtype)
+        if body_rot is not None and hasattr(self.joint_limits, "energy_from_matrices"):
+            eye = torch.eye(3, dtype=body_rot.dtype, device=body_rot.device)
+            root = eye.expand(body_rot.shape[0], 1, 3, 3)
+            return self.joint_limits.energy_from_matrices(torch.cat([root, body_rot], dim=1))
         root = torch.zeros_like(body_aa[:, :1])
         return self.joint_limits(torch.cat([root, body_aa], dim=1))

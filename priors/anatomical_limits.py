@@ -35,6 +35,7 @@ from bodymodels.rotations import (
     axis_angle_to_euler_xyz,
     euler_xyz_to_matrix,
     matrix_to_axis_angle,
+    matrix_to_euler_xyz,
 )
 from priors.anatomy import (
     FIXED_RANGES,
@@ -128,15 +129,33 @@ class AnatomicalJointLimits(nn.Module):
         w = (self.to_joint @ aa.to(self.lower.dtype)[..., None])[..., 0]
         return axis_angle_to_euler_xyz(w)
 
-    def violations(self, pose: torch.Tensor) -> torch.Tensor:
-        """(B,J,3) signed amount beyond the range (radians; 0 inside, + above, - below)."""
-        t = self.angles(pose)
+    def angles_from_matrices(self, rotations: torch.Tensor) -> torch.Tensor:
+        """:meth:`angles` of (B,J,3,3) local rotation matrices (model frame), read from
+        ``F^T R F`` (the rotation seen in each joint's frame ``F``; for a mirrored, improper
+        ``F`` this is the mirrored rotation): no Rodrigues of its own, so a fitter that has
+        the matrices already pays a few products and three trigonometric calls."""
+        if rotations.shape[1] != self.num_joints:
+            raise ValueError(
+                f"pose has {rotations.shape[1]} joints, the limits cover {self.num_joints}"
+            )
+        f = self.frames.to(rotations.dtype)
+        return matrix_to_euler_xyz(f.transpose(-1, -2) @ rotations @ f)
+
+    def violations(self, pose: torch.Tensor, angles: torch.Tensor | None = None) -> torch.Tensor:
+        """(B,J,3) signed amount beyond the range (radians; 0 inside, + above, - below) of
+        ``pose``, or of precomputed ``angles`` (B,J,3) (:meth:`angles_from_matrices`)."""
+        t = self.angles(pose) if angles is None else angles
         over = torch.relu(t - self.upper) - torch.relu(self.lower - t)
         return torch.where(self.active, over, torch.zeros_like(over))
 
     def forward(self, pose: torch.Tensor) -> torch.Tensor:
         """(B,...) pose -> (B,) sum of squared range violations (radians^2)."""
         return (self.violations(pose) ** 2).sum((-1, -2))
+
+    def energy_from_matrices(self, rotations: torch.Tensor) -> torch.Tensor:
+        """:meth:`forward` of (B,J,3,3) local rotation matrices (the same value)."""
+        v = self.violations(None, self.angles_from_matrices(rotations))
+        return (v**2).sum((-1, -2))
 
     def clamp(
         self,

@@ -185,3 +185,34 @@ def test_part_moves_stay_inside_the_anatomical_ranges(builtin):
             pose = torch.zeros(1, 35, 3, dtype=torch.float64)
             pose[0, part.joints] = matrix_to_axis_angle(rot.double())
             assert lim(pose).item() == 0.0, (part.name, lim.report(pose))
+
+
+@pytest.mark.parametrize("model_file", ["builtin", "official"])
+def test_energy_from_matrices_equals_the_axis_angle_path(builtin, tmp_path, model_file):
+    """The fitter's fast path (angles read from rotation matrices it already has) gives the
+    same energy and gradient as the axis-angle path, mirrored joint frames included."""
+    from fitting.prior_terms import FitPriors
+
+    model, lim = builtin
+    if model_file == "official":
+        written = write_official_like("smal", tmp_path / "my_smpl_00781_4_all.pkl")
+        model = BodyModel(load_model(str(written.path)), torch.float64)
+        lim = joint_limits_for_model(model, torch.float64)
+    pr = FitPriors(model, joint_limits=lim)
+    gen = torch.Generator().manual_seed(7)
+    body = torch.randn(4, model.num_joints - 1, 3, generator=gen, dtype=torch.float64) * 0.9
+    body.requires_grad_(True)
+    slow = pr.limit_energy(body)
+    fast = pr.limit_energy(body, axis_angle_to_matrix(body))
+    assert float(slow.detach().min()) > 0.01  # these poses do violate the limits
+    torch.testing.assert_close(fast, slow, rtol=1e-10, atol=1e-12)
+    (g_slow,) = torch.autograd.grad(slow.sum(), body)
+    (g_fast,) = torch.autograd.grad(pr.limit_energy(body, axis_angle_to_matrix(body)).sum(), body)
+    torch.testing.assert_close(g_fast, g_slow, rtol=1e-9, atol=1e-11)
+    small = body[:1, :6].detach().clone().requires_grad_(True)
+
+    def energy(b):
+        full = torch.cat([b, body[:1, 6:].detach()], 1)
+        return pr.limit_energy(full, axis_angle_to_matrix(full))
+
+    assert torch.autograd.gradcheck(energy, (small,))
