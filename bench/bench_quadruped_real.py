@@ -46,6 +46,7 @@ from fitting.defaults import default_pose_prior, default_priors
 from fitting.metrics import pa_mpvpe
 from fitting.problem import BodyParams
 from fitting.synthetic import make_synthetic
+from priors.io import load_pose_prior_for_model
 from priors.posture_library import FAMILIES
 from priors.posture_prior import TEST_SEED, library_samples
 from priors.postures import classify_posture, posture_clusters
@@ -210,6 +211,11 @@ def main() -> None:
         "--cluster-start", action="store_true",
         help="oracle: also start each fit from its true posture cluster at the true facing",
     )  # fmt: skip
+    ap.add_argument(
+        "--pose-prior-file", default=None,
+        help="the 'default' setting fits with this pose prior file instead of the shipped one "
+             "(e.g. one built by build_priors.py quadruped-postures)",
+    )  # fmt: skip
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -225,8 +231,11 @@ def main() -> None:
     settings = ("none", "default") if args.pose_prior == "both" else (args.pose_prior,)
     for setting in settings:
         prior = default_pose_prior(model) if setting == "default" else None
-        fitter = BodyFitter(model, cfg, shape_prior, limits, prior)
         label = "main (L2 pose prior)" if setting == "none" else "posture prior (default)"
+        if setting == "default" and args.pose_prior_file:
+            prior = load_pose_prior_for_model(args.pose_prior_file, model)
+            label = f"posture prior ({args.pose_prior_file})"
+        fitter = BodyFitter(model, cfg, shape_prior, limits, prior)
         if args.cluster_start:
             label += ", + oracle start from the true posture cluster"
         if args.n > 0:

@@ -269,6 +269,7 @@ def _human_settings() -> ClassSettings:
         shape_hypothesis_axes=1,
         select_with_mask=True,
         exemplar_starts=4,
+        final_iterations=25,
     )
 
 
@@ -302,7 +303,11 @@ class FitConfig:
             "to the keypoints; held-out mocap bench, 60 poses, PA-MPJPE COCO-17 90.0 -> 64.4 mm, "
             "12 limb joints 93.2 -> 63.2 mm; 8 starts the same); 80 pose iterations since then "
             "(130 before: real COCO pseudo-label acceptance 100 iterations 9/14, 130 11/14; with "
-            "the exemplar starts 80 and 130 both 11/14, mocap bench unchanged) and pose prior "
+            "the exemplar starts 80 and 130 both 11/14, mocap bench unchanged; 60 raised the "
+            "real COCO people's 2D error 2.62 -> 3.43 px); 25 final-stage iterations (40 before: "
+            "held-out mocap 62.3 / 58.6 -> 62.0 / 58.4 mm on 60 poses, 66.2 / 64.7 -> 65.8 / "
+            "64.9 on 100; real COCO 2.62 -> 2.71 px, MPII 5.82 -> 5.70 px; ~8% less time) and "
+            "pose prior "
             "1e-2 for real COCO people ("
             "prior 3e-2 fits synthetic people better, 63 -> 60 mm, but accepts 8/14); no outline "
             "term (their keypoints pin every limb: synthetic PA-MPJPE 63.1 -> 63.5 mm with weight "
