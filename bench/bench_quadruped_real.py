@@ -2,7 +2,7 @@
 
 Usage:
     python bench/bench_quadruped_real.py [--n 48] [--seed 0] [--pose-prior both|default|none]
-        [--random-poses N]
+        [--random-poses N] [--clusters sit,stand] [--yaws 0,180] [--pose-prior-file FILE]
 
 Cases (all four families in turn, the posture clusters stand / sit / lie / lie_lateral in
 turn within each family where the family has them): a HELD-OUT perturbed library pose
@@ -37,7 +37,7 @@ import time
 
 import numpy as np
 import torch
-from timing import append_results, run_header  # bench/timing.py
+from timing import append_results, apply_overrides, run_header  # bench/timing.py
 
 from bodymodels import BodyModel, load_model
 from bodymodels.rotations import axis_angle_to_matrix, matrix_to_axis_angle
@@ -60,16 +60,22 @@ YAW_JITTER_DEG = 10.0
 PITCH_RANGE_DEG = (0.0, 30.0)  # eye level to 30° down
 
 
-def make_cases(model, shape_prior, n: int, seed: int) -> dict:
+def make_cases(model, shape_prior, n: int, seed: int, clusters=CLUSTERS, yaws_deg=None) -> dict:
     """``n`` cases: family, cluster, library entry, body pose (J-1,3), posture root (3,3),
-    betas (S,), yaw (radians) each (see the module docstring)."""
+    betas (S,), yaw (radians) each (see the module docstring). ``clusters`` restricts the
+    postures, ``yaws_deg`` the viewpoints (base yaws in degrees, 0 frontal, 90 side, 180 rear,
+    each jittered by :data:`YAW_JITTER_DEG`; None: the multiples of 45)."""
     rng = np.random.default_rng(seed)
+    yaws = np.arange(0.0, 360.0, 45.0) if yaws_deg is None else np.asarray(yaws_deg, float)
     s = library_samples(model, "test", 8, TEST_SEED + seed, include_authored=False)
     groups, fams = np.array(s.groups), np.array(s.families)
     cases = {k: [] for k in ("family", "cluster", "name", "pose", "root", "betas", "yaw")}
+    families = [f for f in FAMILIES if np.any((fams == f) & np.isin(groups, clusters))]
+    if not families:
+        raise SystemExit(f"no {'/'.join(clusters)} library poses")
     for i in range(n):
-        family = FAMILIES[i % len(FAMILIES)]
-        have = [c for c in CLUSTERS if np.any((fams == family) & (groups == c))]
+        family = families[i % len(families)]
+        have = [c for c in clusters if np.any((fams == family) & (groups == c))]
         cluster = have[(i // len(FAMILIES)) % len(have)]
         ok = np.isin(groups, STANDING_GROUPS) if cluster == "stand" else groups == cluster
         k = int(rng.choice(np.flatnonzero(ok & (fams == family))))
@@ -80,7 +86,7 @@ def make_cases(model, shape_prior, n: int, seed: int) -> dict:
         cases["root"].append(s.roots[k])
         cls = shape_prior.class_index(family)
         cases["betas"].append(shape_prior.sample(cls, 1, rng)[0])
-        yaw = 45.0 * rng.integers(0, 8) + rng.uniform(-YAW_JITTER_DEG, YAW_JITTER_DEG)
+        yaw = yaws[rng.integers(0, len(yaws))] + rng.uniform(-YAW_JITTER_DEG, YAW_JITTER_DEG)
         cases["yaw"].append(np.radians(yaw))
     return cases
 
@@ -188,6 +194,7 @@ def summarise(label: str, cases, res) -> list[str]:
         f"{f} PA {pa[m].mean():.2f}% posture {np.mean(got[m] == truth[m]) * 100:.0f}%"
         for f in FAMILIES
         for m in [fam == f]
+        if m.any()
     ]
     lines.append("  by family: " + "; ".join(by_family))
     return lines
@@ -216,18 +223,34 @@ def main() -> None:
         help="the 'default' setting fits with this pose prior file instead of the shipped one "
              "(e.g. one built by build_priors.py quadruped-postures)",
     )  # fmt: skip
+    ap.add_argument(
+        "--clusters", default=",".join(CLUSTERS),
+        help="posture clusters of the cases (comma list; default: %(default)s)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--yaws", default=None,
+        help="viewpoints: base yaws in degrees (comma list; 0 frontal, 90 side, 180 rear; "
+             "default: every multiple of 45)",
+    )  # fmt: skip
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="FitConfig setting for the fits, repeatable (e.g. "
+                         "quadruped.posture_runner_up=False)")  # fmt: skip
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     model = BodyModel(load_model("builtin_quadruped"), torch.float32)
     shape_prior, limits = default_priors(model)
-    cfg = FitConfig()
+    cfg = apply_overrides(FitConfig(), args.set)
     if args.learned_pose_weight is not None:
         cfg.weights.learned_pose_prior = args.learned_pose_weight
-    cases = make_cases(model, shape_prior, args.n, args.seed)
+    clusters = tuple(c for c in args.clusters.split(",") if c)
+    yaws = None if args.yaws is None else [float(y) for y in args.yaws.split(",") if y]
+    cases = make_cases(model, shape_prior, args.n, args.seed, clusters, yaws)
     w = cfg.weights.learned_pose_prior
     lines = [run_header(f"bench_quadruped_real n={args.n} seed={args.seed} layout={LAYOUT} "
-                        f"model={model.name} learned_pose_prior={w:g}")]  # fmt: skip
+                        f"model={model.name} learned_pose_prior={w:g} "
+                        f"clusters={','.join(clusters)} yaws={args.yaws or 'all'} "
+                        f"set={','.join(args.set) or '-'}")]  # fmt: skip
     settings = ("none", "default") if args.pose_prior == "both" else (args.pose_prior,)
     for setting in settings:
         prior = default_pose_prior(model) if setting == "default" else None

@@ -42,6 +42,7 @@ __all__ = [
     "limb_chains",
     "limb_flip_candidates",
     "posture_exclusion",
+    "posture_runner_up",
     "posture_starts",
     "prune_starts",
     "rotation_between",
@@ -349,3 +350,32 @@ def posture_exclusion(
     best = best.scatter_reduce(1, group, score, reduce="amin")
     winner = best.argmin(-1, keepdim=True)
     return torch.where(group == winner, 0.0, float("inf")).to(score)
+
+
+def posture_runner_up(
+    energy: torch.Tensor, mask_energy: torch.Tensor | None, group: torch.Tensor
+) -> torch.Tensor:
+    """(B,) the best problem of each instance's SECOND-best posture (scored as in
+    :func:`posture_exclusion`), -1 where the instance has a single posture with a finite score.
+
+    The selection stage ranks postures after a short fit; a sitting dog's sit start may still
+    be behind a stand start turned end-on there and ahead once the pose has converged. Carried
+    through the pose+shape stage beside the winner's problems, the runner-up can still win on
+    the final objective.
+
+    Args:
+        energy: (B,H) objective of each instance's problems.
+        mask_energy: (B,H) silhouette/outline energy, or None.
+        group: (B,H) long posture group of each problem.
+    """
+    score = energy if mask_energy is None else energy + mask_energy
+    n_groups = int(group.max()) + 1
+    best = torch.full((energy.shape[0], n_groups), float("inf"), dtype=score.dtype)
+    best = best.scatter_reduce(1, group, score, reduce="amin")
+    if n_groups < 2:
+        return torch.full((energy.shape[0],), -1, dtype=torch.long)
+    second = best.topk(2, dim=-1, largest=False).indices[:, 1]
+    masked = torch.where(group == second[:, None], score, torch.full_like(score, float("inf")))
+    idx = masked.argmin(-1)
+    ok = torch.isfinite(masked.gather(1, idx[:, None])[:, 0])
+    return torch.where(ok, idx, torch.full_like(idx, -1))

@@ -240,6 +240,22 @@ class ClassSettings:
             "headings apart, join the yaw hypotheses (0: none)"
         },
     )
+    posture_runner_up: bool = field(
+        default=True,
+        metadata={
+            "help": "with posture starts: the best problem of the second-best posture after "
+            "the selection stage also goes through the pose+shape stage and competes on the "
+            "final objective (the selection stage's short fit can rank a sitting dog's sit "
+            "start behind an end-on stand start); off: only the winning posture's problems "
+            "go on. Measured (bench_quadruped_real.py, off -> on): sitting animals seen from "
+            "the front (--clusters sit --yaws 0, 24 cases) posture right 91.7 -> 100%, "
+            "PA-MPVPE 1.96 -> 1.73%; from the front or rear (--yaws 0,180, seed 1) sitting 83 "
+            "-> 100% (2.74 -> 2.03%), lying 88 -> 100% (2.28 -> 1.50%); the standard 48 cases "
+            "1.57 -> 1.57% and 97.9 -> 100% (seed 1: 1.74 -> 1.82%, 100% both: lateral lying "
+            "1.68 -> 1.96%, where a stand start's fit sometimes wins the final objective); no "
+            "measurable CPU time (the pose+shape stage fits 3 problems instead of 2)"
+        },
+    )
     posture_yaws: int = field(
         default=2,
         metadata={

@@ -55,6 +55,7 @@ from fitting.alternatives import (
     default_postures,
     limb_chains,
     posture_exclusion,
+    posture_runner_up,
     posture_starts,
     prune_starts,
 )
@@ -586,13 +587,19 @@ class BodyFitter(FitterStages):
             e, _ = self._energy(st, tg, ones, priors=True)
         keep = max(1, min(self._class_cfg.keep_hypotheses, nh))
         e = e.reshape(nb, nh)
+        runner_up = None  # (nb,) the second-best posture's best problem, carried on too
         if bool((group > 0).any()):  # one posture goes on: the best counting the mask terms
             mask_e = None
             if grid is not None:
                 mask_e = self._rows_mask_energy(st, tg, grid, grid_of, nh).reshape(nb, nh)
+            if self._class_cfg.posture_runner_up:
+                runner_up = posture_runner_up(e, mask_e, group[start_of])
             e = e + posture_exclusion(e, mask_e, group[start_of])
             keep = max(1, min(keep, int(torch.isfinite(e).sum(-1).min())))
         top = e.topk(keep, dim=-1, largest=False).indices  # (nb,keep)
+        if runner_up is not None and bool((runner_up >= 0).all()):
+            top = torch.cat([top, runner_up[:, None]], dim=1)  # the runner-up posture's best
+            keep += 1
         cls0, probs0 = tg["class_index"], tg["class_probs"]
         offsets = self.priors.shape_offsets(
             st.betas[torch.arange(nb) * nh + top[:, 0]],

@@ -18,6 +18,7 @@ from fitting.alternatives import (
     limb_chains,
     limb_flip_candidates,
     posture_exclusion,
+    posture_runner_up,
     posture_starts,
     prune_starts,
     rotation_between,
@@ -159,6 +160,53 @@ def test_prune_starts_and_posture_exclusion():
     ex = posture_exclusion(e, mask, g)
     assert ex[0].tolist() == [float("inf"), float("inf"), 0.0, 0.0]  # posture 1 best: 0.5
     assert ex[1].tolist() == [0.0, 0.0, float("inf"), float("inf")]  # the mask decides
+
+
+def test_posture_runner_up_is_the_best_problem_of_the_second_best_posture():
+    e = torch.tensor([[1.0, 2.0, 0.5, 3.0, 4.0], [1.0, 2.0, 0.5, 3.0, 4.0]])
+    g = torch.tensor([[0, 0, 1, 1, 2], [0, 0, 1, 1, 2]])
+    mask = torch.tensor([[0.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, -3.9]])
+    # row 0: posture 1 wins (0.5), posture 0 second (its best: problem 0)
+    # row 1: the mask makes posture 2 win (0.1), posture 1 second (problem 2)
+    assert posture_runner_up(e, mask, g).tolist() == [0, 2]
+    assert posture_runner_up(e, None, g).tolist() == [0, 0]
+    one = torch.zeros_like(g)
+    assert posture_runner_up(e, None, one).tolist() == [-1, -1]  # a single posture
+    inf = e.clone()
+    inf[:, 2:] = float("inf")  # only posture 0 has a finite score
+    assert posture_runner_up(inf, None, g).tolist() == [-1, -1]
+
+
+def test_the_runner_up_posture_goes_through_the_pose_stage():
+    """With posture starts, the pose+shape stage fits one more problem per instance when the
+    runner-up posture is carried on, and none when it is off."""
+    from fitting.synthetic import make_synthetic
+    from tests.conftest import fast_fit_config
+
+    model = BodyModel(load_model("builtin_quadruped"), torch.float32)
+    shape_prior, limits = default_priors(model)
+    sit = authored_posture(model, "sit", SIT_DEG)
+    lie = authored_posture(model, "lie", LIE_DEG)
+    cfg = fast_fit_config(3, 5, yaw_hypotheses=4, silhouette_iterations=0, select_iterations=3)
+    syn = make_synthetic(model, "stanford_extra24", 2, seed=2, masks=False, limits=limits)
+    rows = {}
+    for on in (True, False):
+        quad = dataclasses.replace(cfg.quadruped, posture_runner_up=on)
+        c = dataclasses.replace(cfg, quadruped=quad)
+        fitter = BodyFitter(model, c, shape_prior, limits, postures=[sit, lie])
+        seen = []
+        orig = fitter._optimise
+
+        def spy(st, tg, names, lr, iters, *a, _orig=orig, _seen=seen, **k):
+            _seen.append((st.x.shape[0], iters))
+            return _orig(st, tg, names, lr, iters, *a, **k)
+
+        fitter._optimise = spy
+        out = fitter.fit(syn.obs)
+        assert all(q.status == "ok" for q in out.quality)
+        rows[on] = [n for n, it in seen if it == c.quadruped.pose_iterations]
+    assert len(rows[True]) == len(rows[False]) == 1
+    assert rows[True][0] == rows[False][0] + 2  # one more problem for each of 2 instances
 
 
 def test_posture_starts_compose_yaw_and_posture():
