@@ -38,6 +38,8 @@ from priors.postures import AXIAL_PARTS, LIMB_PARTS, TAIL_PARTS, anatomical_pose
 
 __all__ = [
     "PERTURBATION_SD",
+    "PHOTO_POSTURE_COUNTS",
+    "posture_weights",
     "PRIOR_JOINT_NAMES",
     "PostureSamples",
     "PosturePriorConfig",
@@ -65,6 +67,20 @@ PERTURBATION_SD: dict[str, tuple[float, float, float]] = {
 }
 #: seeds of the training and held-out perturbations
 TRAIN_SEED, TEST_SEED = 0, 1_000_003
+#: how often dogs stand, sit and lie in photographs: the 20,578 images of the Stanford Dogs
+#: dataset (the photos StanfordExtra annotates) labelled by hand (Stock & Cavey 2021,
+#: "DogPoseCV", arXiv:2101.02380): 4143 standing, 3038 sitting, 7090 lying down (6307
+#: undefined). The library's own counts (8 phases of each gait, a few sitting and lying
+#: entries), which weight the shipped prior, give standing 83%, sitting 4.5%, lying 12%;
+#: ``PosturePriorConfig`` can weight the postures by these counts instead.
+PHOTO_POSTURE_COUNTS = {"standing": 4143, "sitting": 3038, "lying": 7090}
+#: posture group -> photo posture (the play bow and jumps count as standing)
+GROUP_POSTURE = {
+    "stand": "standing", "walk": "standing", "trot": "standing", "gallop": "standing",
+    "bow": "standing", "jump": "standing", "sit": "sitting", "lie": "lying",
+    "lie_lateral": "lying",
+}  # fmt: skip
+_PHOTO_TOTAL = sum(PHOTO_POSTURE_COUNTS.values())
 
 
 @dataclass
@@ -79,6 +95,24 @@ class PosturePriorConfig:
 
     eig_floor: float = 1e-4
     """Smallest covariance eigenvalue (rad^2; 1e-4 = (0.6°)^2)."""
+
+    standing_weight: float = 0.0
+    """Mixture weight of the standing groups together (stand, gaits, bow, jump; shared among
+    them by their sample shares). The three weights are normalised; all three 0 (the
+    default, the shipped prior): every group by its sample share, i.e. the library's counts
+    (standing 83%, sitting 4.5%, lying 12%). For a collection whose posture mix is known, pass
+    it, e.g. dog photographs (:data:`PHOTO_POSTURE_COUNTS`: 0.29 / 0.21 / 0.50). Measured with
+    those weights against the default: realistic bench 1.57 -> 1.56% (seed 0) and 1.82 ->
+    1.77% (seed 1), posture 100% both; standing animals seen from the front or rear 100 ->
+    96% (one fitted lying); sitting and lying ones unchanged (100%); the 12 StanfordExtra
+    sample dogs unchanged (every fit the same)."""
+
+    sitting_weight: float = 0.0
+    """Mixture weight of the sitting group (see standing_weight)."""
+
+    lying_weight: float = 0.0
+    """Mixture weight of the sternal and lateral lying groups together, shared by their
+    sample shares (see standing_weight)."""
 
 
 @dataclass
@@ -211,7 +245,31 @@ def fit_posture_prior(model, config: PosturePriorConfig | None = None):
                                "config": asdict(cfg), "groups": list(group_ids)}),
         groups=np.array([group_ids[g] for g in samples.groups]),
     )  # fmt: skip
+    rec.weights = posture_weights(rec.weights, list(group_ids), cfg)
     rec.extras[JOINT_FRAMES_KEY] = np.array(BODY_FRAME)
     rec.extras["component_names"] = np.array(list(group_ids))
     rec.licence = "Apache-2.0 (authored by DeMR from published kinematics; see the provenance)"
     return rec
+
+
+def posture_weights(weights: np.ndarray, groups: list[str], cfg: PosturePriorConfig):
+    """(1,K) mixture weights: ``weights`` (the groups' sample shares) rescaled so that the
+    standing, sitting and lying groups (:data:`GROUP_POSTURE`) hold ``cfg``'s weights, each
+    group keeping its share within its posture. A posture with no group gives its weight up
+    (the rest is renormalised)."""
+    target = {"standing": cfg.standing_weight, "sitting": cfg.sitting_weight,
+              "lying": cfg.lying_weight}  # fmt: skip
+    if any(v < 0 for v in target.values()):
+        raise ValueError(f"posture weights must be >= 0, got {target}")
+    w = np.asarray(weights, np.float64).copy()
+    if sum(target.values()) == 0:
+        return w
+    unknown = [g for g in groups if g not in GROUP_POSTURE]
+    if unknown:
+        raise ValueError(f"posture groups {unknown} have no photo posture (GROUP_POSTURE)")
+    post = np.array([GROUP_POSTURE[g] for g in groups])
+    for name, t in target.items():
+        m = post == name
+        if m.any():
+            w[:, m] *= t / w[:, m].sum()
+    return w / w.sum()

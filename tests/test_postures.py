@@ -21,6 +21,7 @@ from priors.posture_prior import (
     PosturePriorConfig,
     fit_posture_prior,
     library_samples,
+    posture_weights,
 )
 from priors.postures import anatomical_pose, classify_posture, posture_clusters, root_rotation
 from tests.official_like import write_official_like
@@ -285,6 +286,23 @@ def test_the_builder_fits_one_component_per_posture_group(model):
     mean = rec.means[0, sit].reshape(-1, 3)
     authored = anatomical_pose({x.name: x for x in library("dog")}["sit"].angles)[rec.joints]
     assert np.abs(mean - authored).max() < np.radians(15)
+
+
+def test_posture_weights_set_each_postures_share_and_keep_shares_within_it():
+    groups = ["stand", "walk", "sit", "lie", "lie_lateral"]
+    share = np.array([[0.4, 0.4, 0.1, 0.05, 0.05]])
+    same = posture_weights(share, groups, PosturePriorConfig())  # all 0: the sample shares
+    np.testing.assert_allclose(same, share)
+    cfg = PosturePriorConfig(standing_weight=0.29, sitting_weight=0.21, lying_weight=0.5)
+    w = posture_weights(share, groups, cfg)[0]
+    np.testing.assert_allclose(w, [0.145, 0.145, 0.21, 0.25, 0.25])
+    # a posture with no group gives its weight up; the rest keep their ratio
+    w = posture_weights(share[:, :2], groups[:2], cfg)[0]
+    np.testing.assert_allclose(w, [0.5, 0.5])
+    with pytest.raises(ValueError, match="no photo posture"):
+        posture_weights(share[:, :1], ["swim"], cfg)
+    with pytest.raises(ValueError, match=">= 0"):
+        posture_weights(share, groups, PosturePriorConfig(sitting_weight=-1.0))
 
 
 def test_make_synthetic_poses_the_trunk_and_draws_the_camera_elevation(model):
