@@ -329,6 +329,17 @@ def prune_starts(energy: torch.Tensor, group: torch.Tensor, keep: int) -> torch.
     return torch.cat(cols, 1).sort(-1).values
 
 
+def _posture_scores(
+    energy: torch.Tensor, mask_energy: torch.Tensor | None, group: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B,H) score of each problem (``energy`` plus ``mask_energy``) and (B,G) the best score
+    of each posture group (+inf where an instance has none)."""
+    score = energy if mask_energy is None else energy + mask_energy
+    n_groups = int(group.max()) + 1
+    best = torch.full((energy.shape[0], n_groups), float("inf"), dtype=score.dtype)
+    return score, best.scatter_reduce(1, group, score, reduce="amin")
+
+
 def posture_exclusion(
     energy: torch.Tensor, mask_energy: torch.Tensor | None, group: torch.Tensor
 ) -> torch.Tensor:
@@ -344,10 +355,7 @@ def posture_exclusion(
             mask), or None.
         group: (B,H) long posture group of each problem.
     """
-    score = energy if mask_energy is None else energy + mask_energy
-    n_groups = int(group.max()) + 1
-    best = torch.full((energy.shape[0], n_groups), float("inf"), dtype=score.dtype)
-    best = best.scatter_reduce(1, group, score, reduce="amin")
+    score, best = _posture_scores(energy, mask_energy, group)
     winner = best.argmin(-1, keepdim=True)
     return torch.where(group == winner, 0.0, float("inf")).to(score)
 
@@ -368,11 +376,8 @@ def posture_runner_up(
         mask_energy: (B,H) silhouette/outline energy, or None.
         group: (B,H) long posture group of each problem.
     """
-    score = energy if mask_energy is None else energy + mask_energy
-    n_groups = int(group.max()) + 1
-    best = torch.full((energy.shape[0], n_groups), float("inf"), dtype=score.dtype)
-    best = best.scatter_reduce(1, group, score, reduce="amin")
-    if n_groups < 2:
+    score, best = _posture_scores(energy, mask_energy, group)
+    if best.shape[1] < 2:
         return torch.full((energy.shape[0],), -1, dtype=torch.long)
     second = best.topk(2, dim=-1, largest=False).indices[:, 1]
     masked = torch.where(group == second[:, None], score, torch.full_like(score, float("inf")))
