@@ -42,11 +42,10 @@ from timing import append_results, apply_overrides, run_header  # bench/timing.p
 from bodymodels import BodyModel, load_model
 from bodymodels.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from fitting import BodyFitter, FitConfig
-from fitting.defaults import default_pose_prior, default_priors
+from fitting.defaults import default_pose_prior, default_priors, model_priors
 from fitting.metrics import pa_mpvpe
 from fitting.problem import BodyParams
 from fitting.synthetic import make_synthetic
-from priors.io import load_pose_prior_for_model
 from priors.posture_library import FAMILIES
 from priors.posture_prior import TEST_SEED, library_samples
 from priors.postures import classify_posture, posture_clusters
@@ -220,8 +219,9 @@ def main() -> None:
     )  # fmt: skip
     ap.add_argument(
         "--pose-prior-file", default=None,
-        help="the 'default' setting fits with this pose prior file instead of the shipped one "
-             "(e.g. one built by build_priors.py quadruped-postures)",
+        help="the 'default' setting fits with this pose prior file, as fit.py's "
+             "--quadruped-pose-prior does (over every joint: instead of the shipped prior; over "
+             "some, e.g. a part-pose prior: combined with it)",
     )  # fmt: skip
     ap.add_argument(
         "--clusters", default=",".join(CLUSTERS),
@@ -256,7 +256,7 @@ def main() -> None:
         prior = default_pose_prior(model) if setting == "default" else None
         label = "main (L2 pose prior)" if setting == "none" else "posture prior (default)"
         if setting == "default" and args.pose_prior_file:
-            prior = load_pose_prior_for_model(args.pose_prior_file, model)
+            prior = model_priors(model, None, args.pose_prior_file)[2]  # as fit.py combines
             label = f"posture prior ({args.pose_prior_file})"
         fitter = BodyFitter(model, cfg, shape_prior, limits, prior)
         if args.cluster_start:
