@@ -130,7 +130,7 @@ def default_pose_prior(model: BodyModel):
 def _pose_prior(model: BodyModel, pose_path):
     """The pose prior of :func:`model_priors` (see there)."""
     from priors.io import load_pose_prior_for_model
-    from priors.pose import PosePrior, combine_pose_priors
+    from priors.pose import PosePrior, ProductPosePrior, combine_pose_priors
 
     key = None if pose_path is None else str(pose_path).strip().lower()
     if key == NO_POSE_PRIOR:
@@ -141,7 +141,8 @@ def _pose_prior(model: BodyModel, pose_path):
     given = load_pose_prior_for_model(pose_path, model, model.v_template.dtype)
     if base is None:
         return given
-    if not (isinstance(base, PosePrior) and isinstance(given, PosePrior)):
+    mixtures = (PosePrior, ProductPosePrior)
+    if not (isinstance(base, mixtures) and isinstance(given, mixtures)):
         log.info("%s replaces the default pose prior (a flow cannot be marginalised)", pose_path)
         return given
     return combine_pose_priors(base, given)

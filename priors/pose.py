@@ -29,6 +29,7 @@ __all__ = [
     "GaussianPosePrior",
     "MixturePosePrior",
     "combine_pose_priors",
+    "ProductPosePrior",
     "pose_to_axis_angle",
 ]
 
@@ -202,15 +203,104 @@ def MixturePosePrior(  # noqa: N802
     return PosePrior(joints, means, covs, weights, **kwargs)
 
 
-def combine_pose_priors(base: PosePrior, part: PosePrior) -> PosePrior:
+class ProductPosePrior(torch.nn.Module):
+    """Independent pose priors over disjoint joints, as one prior: the energy is the sum of
+    theirs.
+
+    For Gaussian mixtures this is exactly the mixture whose components are every tuple of
+    the factors' components (means side by side, block-diagonal covariances, weights
+    multiplied): its log-likelihood is the sum of the factors' and its max-mixture energy the
+    sum of their max-mixture energies (the minimum over tuples of a sum is the sum of the
+    minima). Evaluated factor by factor, it costs what the factors cost, not their product
+    (a 9-component posture prior times a 9-component tail prior: 18 components to score,
+    not 81).
+
+    Args:
+        factors: priors (``PosePrior`` or ``ProductPosePrior``, flattened) of one model, over
+            disjoint joints.
+    """
+
+    def __init__(self, factors: Sequence[PosePrior | ProductPosePrior]) -> None:
+        super().__init__()
+        flat: list[PosePrior] = []
+        for f in factors:
+            flat += list(f.factors) if isinstance(f, ProductPosePrior) else [f]
+        if not flat:
+            raise ValueError("a product pose prior needs at least one factor")
+        nj = {f.num_model_joints for f in flat}
+        if len(nj) > 1:
+            raise ValueError(f"pose priors of models with {sorted(nj)} joints cannot be combined")
+        seen: set[int] = set()
+        for f in flat:
+            both = seen & set(f.joints)
+            if both:
+                raise ValueError(f"pose prior factors overlap on joints {sorted(both)}")
+            seen |= set(f.joints)
+        self.factors = torch.nn.ModuleList(flat)
+        first = flat[0]
+        self.joints = [j for f in flat for j in f.joints]
+        self.num_model_joints = first.num_model_joints
+        self.joint_names = next((f.joint_names for f in flat if f.joint_names), [])
+        self.model_kind = next((f.model_kind for f in flat if f.model_kind), "")
+        self.model_name = next((f.model_name for f in reversed(flat) if f.model_name), "")
+        self.provenance = " + ".join(f.provenance for f in flat if f.provenance)
+
+    @property
+    def dtype(self) -> torch.dtype:
+        """Dtype of the buffers (the energies')."""
+        return self.factors[0].dtype
+
+    @property
+    def num_components(self) -> int:
+        """Components of the equivalent mixture (the product of the factors')."""
+        return int(np.prod([f.num_components for f in self.factors]))
+
+    def nll_floor(self) -> float:
+        """The smallest energy (nats): the sum of the factors'."""
+        return float(sum(f.nll_floor() for f in self.factors))
+
+    def select(self, pose: torch.Tensor) -> torch.Tensor:
+        """(B,J,3) | (B,3J) | (B,J,3,3) pose -> (B,3M) the prior's variables (``joints``
+        order)."""
+        return torch.cat([f.select(pose) for f in self.factors], dim=1)
+
+    def forward(self, pose: torch.Tensor, energy: str = "nll") -> torch.Tensor:
+        """(B,) the sum of the factors' energies (see :meth:`PosePrior.forward`)."""
+        return sum(f(pose, energy=energy) for f in self.factors)
+
+    def log_likelihood(self, pose: torch.Tensor) -> torch.Tensor:
+        """(B,) exact log-likelihood: the sum of the factors'."""
+        return sum(f.log_likelihood(pose) for f in self.factors)
+
+    def rotated(self, rotation: np.ndarray) -> ProductPosePrior:
+        """The same prior in a rotated model frame (every factor rotated)."""
+        return ProductPosePrior([f.rotated(rotation) for f in self.factors])
+
+    def marginal(self, joints: Sequence[int]) -> PosePrior | ProductPosePrior:
+        """Exact marginal over some of the covered joints: each factor's marginal over its
+        share of them (one factor: that factor's marginal)."""
+        joints = [int(j) for j in joints]
+        missing = [j for j in joints if j not in self.joints]
+        if missing:
+            raise KeyError(f"joints {missing} are not covered by this prior")
+        parts = [f.marginal([j for j in joints if j in f.joints])
+                 for f in self.factors if any(j in f.joints for j in joints)]  # fmt: skip
+        return parts[0] if len(parts) == 1 else ProductPosePrior(parts)
+
+    def extra_repr(self) -> str:
+        return f"joints={len(self.joints)}, factors={len(self.factors)}"
+
+
+def combine_pose_priors(
+    base: PosePrior | ProductPosePrior, part: PosePrior | ProductPosePrior
+) -> PosePrior | ProductPosePrior:
     """``part`` on the joints it covers and ``base``, marginalised, on the others.
 
-    The two are independent: the result's components are every pair of a ``base`` component
-    and a ``part`` component, with the means side by side, block-diagonal covariances and the
-    weights multiplied (a mixture of ``K_b`` times one Gaussian stays ``K_b`` components).
-    E.g. the quadruped posture prior over the body with an ear prior learned from fits
-    (``scripts/build_priors.py part-pose``). When ``part`` covers all of ``base``'s joints it
-    is returned as it is.
+    The two are independent: the result is their :class:`ProductPosePrior` (exactly the
+    mixture whose components are every pair of a ``base`` and a ``part`` component, scored
+    factor by factor). E.g. the quadruped posture prior over the body with an ear prior
+    learned from fits (``scripts/build_priors.py part-pose``). When ``part`` covers all of
+    ``base``'s joints it is returned as it is.
 
     Args:
         base: prior over some joints (e.g. the posture prior).
@@ -227,21 +317,4 @@ def combine_pose_priors(base: PosePrior, part: PosePrior) -> PosePrior:
     rest = [j for j in base.joints if j not in part.joints]
     if not rest:
         return part
-    b = base.marginal(rest)
-    mb, cb, wb = b._np_means[0], b._np_covs[0], b._np_weights[0]
-    mp, cp, wp = part._np_means[0], part._np_covs[0], part._np_weights[0]
-    db, dp = mb.shape[1], mp.shape[1]
-    means, covs, weights = [], [], []
-    for i in range(len(wb)):
-        for k in range(len(wp)):
-            means.append(np.concatenate([mb[i], mp[k]]))
-            c = np.zeros((db + dp, db + dp))
-            c[:db, :db], c[db:, db:] = cb[i], cp[k]
-            covs.append(c)
-            weights.append(wb[i] * wp[k])
-    return PosePrior(
-        rest + list(part.joints), np.stack(means), np.stack(covs), np.array(weights),
-        base.num_model_joints, base.joint_names or part.joint_names,
-        base.model_kind or part.model_kind, part.model_name or base.model_name,
-        f"{base.provenance} + {part.provenance}", dtype=base.means.dtype,
-    )  # fmt: skip
+    return ProductPosePrior([base.marginal(rest), part])
