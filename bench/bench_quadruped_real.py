@@ -3,6 +3,7 @@
 Usage:
     python bench/bench_quadruped_real.py [--n 48] [--seed 0] [--pose-prior both|default|none]
         [--random-poses N] [--clusters sit,stand] [--yaws 0,180] [--pose-prior-file FILE]
+        [--shuffle-tails] [--holdout] [--set KEY=VALUE]
 
 Cases (all four families in turn, the posture clusters stand / sit / lie / lie_lateral in
 turn within each family where the family has them): a HELD-OUT perturbed library pose
@@ -37,18 +38,20 @@ import time
 
 import numpy as np
 import torch
+from bench_fit import HELD_OUT  # the real-dog protocol's held-out keypoints
 from timing import append_results, apply_overrides, run_header  # bench/timing.py
 
 from bodymodels import BodyModel, load_model
 from bodymodels.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from fitting import BodyFitter, FitConfig
 from fitting.defaults import default_pose_prior, default_priors, model_priors
-from fitting.metrics import pa_mpvpe
+from fitting.metrics import pa_mpvpe, pck, pck_norm_mask_area
 from fitting.problem import BodyParams
+from fitting.run import resolve_holdout
 from fitting.synthetic import make_synthetic
 from priors.posture_library import FAMILIES
 from priors.posture_prior import TEST_SEED, library_samples
-from priors.postures import classify_posture, posture_clusters
+from priors.postures import TAIL_PARTS, classify_posture, posture_clusters
 
 LAYOUT = "stanford_extra24"
 CLUSTERS = ("stand", "sit", "lie", "lie_lateral")
@@ -59,7 +62,10 @@ YAW_JITTER_DEG = 10.0
 PITCH_RANGE_DEG = (0.0, 30.0)  # eye level to 30° down
 
 
-def make_cases(model, shape_prior, n: int, seed: int, clusters=CLUSTERS, yaws_deg=None) -> dict:
+def make_cases(
+    model, shape_prior, n: int, seed: int, clusters=CLUSTERS, yaws_deg=None,
+    shuffle_tails: bool = False,
+) -> dict:  # fmt: skip
     """``n`` cases: family, cluster, library entry, body pose (J-1,3), posture root (3,3),
     betas (S,), yaw (radians) each (see the module docstring). ``clusters`` restricts the
     postures, ``yaws_deg`` the viewpoints (base yaws in degrees, 0 frontal, 90 side, 180 rear,
@@ -87,6 +93,15 @@ def make_cases(model, shape_prior, n: int, seed: int, clusters=CLUSTERS, yaws_de
         cases["betas"].append(shape_prior.sample(cls, 1, rng)[0])
         yaw = yaws[rng.integers(0, len(yaws))] + rng.uniform(-YAW_JITTER_DEG, YAW_JITTER_DEG)
         cases["yaw"].append(np.radians(yaw))
+    if shuffle_tails:  # any posture with any tail carriage: tails permuted within a family
+        tail = [model.joint_names.index(j) - 1 for j in TAIL_PARTS["tail"]]  # no root row
+        fam = np.asarray(cases["family"])
+        for f in np.unique(fam):
+            idx = np.flatnonzero(fam == f)
+            tails = [cases["pose"][k][tail].copy() for k in rng.permutation(idx)]
+            for k, t in zip(idx, tails, strict=True):
+                cases["pose"][k] = cases["pose"][k].copy()
+                cases["pose"][k][tail] = t
     return cases
 
 
@@ -121,10 +136,15 @@ def cluster_start(model, shape_prior, cases, sl, syn, roots) -> BodyParams:
 
 
 def run_setting(
-    model, cases, fitter, limits, batch: int, seed: int, oracle_start: bool = False
-) -> dict:
-    """Fit every case with ``fitter``; per-case scores."""
+    model, cases, fitter, limits, batch: int, seed: int, oracle_start: bool = False,
+    holdout: bool = False,
+) -> dict:  # fmt: skip
+    """Fit every case with ``fitter``; per-case scores. ``holdout``: the tail end, chin and
+    ear tips are held out of the fit, as for the real dogs, and scored (PCK@0.15 of the
+    square root of the mask area, against their noisy projections)."""
     res = {k: [] for k in ("pa", "flip", "posture", "truth_posture", "bend", "twist", "limit")}
+    res["held"] = {name: [] for name in HELD_OUT}
+    held = torch.as_tensor(resolve_holdout(HELD_OUT, LAYOUT))
     t_total, n = 0.0, len(cases["family"])
     sp = fitter.priors.shape_prior
     for start in range(0, n, batch):
@@ -140,9 +160,20 @@ def run_setting(
         )  # fmt: skip
         syn.obs.class_index = torch.as_tensor([sp.class_index(f) for f in cases["family"][sl]])
         init = cluster_start(model, sp, cases, sl, syn, roots) if oracle_start else None
+        obs = syn.obs
+        if holdout:
+            obs.eval_confidence = obs.confidence.clone()
+            obs.confidence[:, held] = 0.0
         t0 = time.perf_counter()
-        out = fitter.fit(syn.obs, init=init)
+        out = fitter.fit(obs, init=init)
         t_total += time.perf_counter() - t0
+        if holdout:
+            norm = pck_norm_mask_area(torch.tensor([float(m.sum()) for m in obs.masks]))
+            for name, k in zip(HELD_OUT, torch.nonzero(held).flatten().tolist(), strict=True):
+                vis = obs.eval_confidence[:, k : k + 1] > 0
+                got = pck(out.keypoints_2d[:, k : k + 1], obs.keypoints[:, k : k + 1], vis, 0.15,
+                          norm)  # fmt: skip
+                res["held"][name] += got[torch.isfinite(got)].tolist()
         p = out.params
         with torch.no_grad():
             fit = model(p.betas.float(), p.pose.float(), p.transl.float())
@@ -196,6 +227,10 @@ def summarise(label: str, cases, res) -> list[str]:
         if m.any()
     ]
     lines.append("  by family: " + "; ".join(by_family))
+    every = [h for v in res["held"].values() for h in v]
+    if every:
+        parts = ", ".join(f"{n} {np.mean(v):.2f}" for n, v in res["held"].items() if v)
+        lines.append(f"  held out of the fit, PCK@0.15: all {np.mean(every):.3f}; {parts}")
     return lines
 
 
@@ -232,6 +267,16 @@ def main() -> None:
         help="viewpoints: base yaws in degrees (comma list; 0 frontal, 90 side, 180 rear; "
              "default: every multiple of 45)",
     )  # fmt: skip
+    ap.add_argument(
+        "--holdout", action="store_true",
+        help="hold the tail end, chin and ear tips out of the fits and score them, as the real "
+             "dogs' held-out PCK is taken",
+    )  # fmt: skip
+    ap.add_argument(
+        "--shuffle-tails", action="store_true",
+        help="permute the tail carriages among the cases of a family (any posture with any "
+             "tail, as real animals carry them; the library ties each posture to its tails)",
+    )  # fmt: skip
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="FitConfig setting for the fits, repeatable (e.g. "
                          "quadruped.posture_runner_up=False)")  # fmt: skip
@@ -245,12 +290,13 @@ def main() -> None:
         cfg.weights.learned_pose_prior = args.learned_pose_weight
     clusters = tuple(c for c in args.clusters.split(",") if c)
     yaws = None if args.yaws is None else [float(y) for y in args.yaws.split(",") if y]
-    cases = make_cases(model, shape_prior, args.n, args.seed, clusters, yaws)
+    cases = make_cases(model, shape_prior, args.n, args.seed, clusters, yaws, args.shuffle_tails)
     w = cfg.weights.learned_pose_prior
     lines = [run_header(f"bench_quadruped_real n={args.n} seed={args.seed} layout={LAYOUT} "
                         f"model={model.name} learned_pose_prior={w:g} "
                         f"clusters={','.join(clusters)} yaws={args.yaws or 'all'} "
-                        f"set={','.join(args.set) or '-'}")]  # fmt: skip
+                        f"set={','.join(args.set) or '-'} "
+                        f"shuffle_tails={args.shuffle_tails} holdout={args.holdout}")]  # fmt: skip
     settings = ("none", "default") if args.pose_prior == "both" else (args.pose_prior,)
     for setting in settings:
         prior = default_pose_prior(model) if setting == "default" else None
@@ -263,7 +309,7 @@ def main() -> None:
             label += ", + oracle start from the true posture cluster"
         if args.n > 0:
             res = run_setting(model, cases, fitter, limits.double(), args.batch, args.seed,
-                              args.cluster_start)  # fmt: skip
+                              args.cluster_start, args.holdout)  # fmt: skip
             lines += summarise(label, cases, res)
         if args.random_poses:
             from bench_fit import recovery
