@@ -597,8 +597,8 @@ class BodyFitter(FitterStages):
             e = e + posture_exclusion(e, mask_e, group[start_of])
             keep = max(1, min(keep, int(torch.isfinite(e).sum(-1).min())))
         top = e.topk(keep, dim=-1, largest=False).indices  # (nb,keep)
-        if runner_up is not None and bool((runner_up >= 0).all()):
-            top = torch.cat([top, runner_up[:, None]], dim=1)  # the runner-up posture's best
+        if runner_up is not None:  # the runner-up posture's best (or, lacking one, the best)
+            top = torch.cat([top, torch.where(runner_up >= 0, runner_up, top[:, 0])[:, None]], 1)
             keep += 1
         cls0, probs0 = tg["class_index"], tg["class_probs"]
         offsets = self.priors.shape_offsets(

@@ -141,10 +141,12 @@ class AnatomicalJointLimits(nn.Module):
         f = self.frames.to(rotations.dtype)
         return matrix_to_euler_xyz(f.transpose(-1, -2) @ rotations @ f)
 
-    def violations(self, pose: torch.Tensor, angles: torch.Tensor | None = None) -> torch.Tensor:
-        """(B,J,3) signed amount beyond the range (radians; 0 inside, + above, - below) of
-        ``pose``, or of precomputed ``angles`` (B,J,3) (:meth:`angles_from_matrices`)."""
-        t = self.angles(pose) if angles is None else angles
+    def violations(self, pose: torch.Tensor) -> torch.Tensor:
+        """(B,J,3) signed amount beyond the range (radians; 0 inside, + above, - below)."""
+        return self._beyond(self.angles(pose))
+
+    def _beyond(self, t: torch.Tensor) -> torch.Tensor:
+        """:meth:`violations` of anatomical angles ``t`` (B,J,3) radians."""
         over = torch.relu(t - self.upper) - torch.relu(self.lower - t)
         return torch.where(self.active, over, torch.zeros_like(over))
 
@@ -154,7 +156,7 @@ class AnatomicalJointLimits(nn.Module):
 
     def energy_from_matrices(self, rotations: torch.Tensor) -> torch.Tensor:
         """:meth:`forward` of (B,J,3,3) local rotation matrices (the same value)."""
-        v = self.violations(None, self.angles_from_matrices(rotations))
+        v = self._beyond(self.angles_from_matrices(rotations))
         return (v**2).sum((-1, -2))
 
     def clamp(

@@ -95,9 +95,8 @@ def remove_heading(root_aa: np.ndarray) -> np.ndarray:
     r = axis_angle_to_matrix(torch.as_tensor(root_aa, dtype=torch.float64))
     fwd = r[:, :, 2]
     psi = torch.atan2(fwd[:, 0], fwd[:, 2])
-    c, s = torch.cos(-psi), torch.sin(-psi)
-    z, o = torch.zeros_like(c), torch.ones_like(c)
-    turn = torch.stack([c, z, s, z, o, z, -s, z, c], -1).reshape(-1, 3, 3)  # R_y(-psi)
+    z = torch.zeros_like(psi)
+    turn = axis_angle_to_matrix(torch.stack([z, -psi, z], -1))  # about +Y by -psi
     return matrix_to_axis_angle(turn @ r).numpy()
 
 
