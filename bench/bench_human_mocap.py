@@ -27,7 +27,10 @@ Scores, per input (mean and median over poses):
   perfect fit of the body model would score; also given for the mean shape);
 - PA-MPJPE against the truth body's limb joints;
 - flips: the fit's torso (hips and shoulders) faces more than 90 degrees away from the
-  mocap's, in the camera frame (:func:`fitting.mocap_views.facing_flips`).
+  mocap's, in the camera frame (:func:`fitting.mocap_views.facing_flips`);
+- trunk tilt: the angle between the fit's and the mocap's trunk axes (hip midpoint to shoulder
+  midpoint) in the camera frame, not aligned (:func:`fitting.mocap_views.trunk_tilt_deg`):
+  the whole-body lean that the Procrustes alignment of PA-MPJPE removes.
 ``--set KEY=VALUE`` (repeatable) changes a FitConfig setting of the fits; the previous
 release's human settings: ``--set human.exemplar_starts=0 --set human.pose_iterations=130
 --set human.learned_pose_prior_final=1e-4 --set human.learned_pose_robust=0.0 --set
@@ -60,6 +63,7 @@ from fitting.mocap_views import (
     look_down_cameras,
     observe_points,
     observe_posed_bodies,
+    trunk_tilt_deg,
 )
 from priors.mocap import RetargetConfig, load_sources, retarget_clips, split_clips
 from priors.mocap.shape_fit import fit_clip_betas
@@ -207,6 +211,7 @@ def main() -> None:
         err = pa_mpjpe(fit_j, mocap_cam) * 1000
         err_truth = pa_mpjpe(fit_j, tb.joints[:, limbs].double()) * 1000
         flips = facing_flips(fit_j, mocap_cam).double()
+        tilt = trunk_tilt_deg(fit_j, mocap_cam)
         per_kind = "; ".join(
             f"{k} {err[torch.as_tensor(kind == k)].mean():.1f}" for k in ("positions", "bvh")
             if (kind == k).any()
@@ -216,7 +221,9 @@ def main() -> None:
             f"{obs.confidence.shape[1]}): PA-MPJPE vs mocap mean {err.mean():.1f} median "
             f"{err.median():.1f} mm (by source: {per_kind}); vs truth body mean "
             f"{err_truth.mean():.1f} median {err_truth.median():.1f} mm; flips "
-            f"{flips.mean() * 100:.1f}% ({int(flips.sum())}/{n}); kp err "
+            f"{flips.mean() * 100:.1f}% ({int(flips.sum())}/{n}); trunk tilt vs mocap (camera "
+            f"frame, not aligned) mean {tilt.mean():.1f} median {tilt.median():.1f} deg, >15 deg "
+            f"{(tilt > 15).double().mean() * 100:.0f}%; kp err "
             f"{np.nanmean(kp_err):.2f} px; {dt / n:.3f} s/pose (batch {args.batch})"
         )
     lines.append(f"total {time.perf_counter() - t_start:.0f} s")

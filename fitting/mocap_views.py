@@ -36,6 +36,7 @@ __all__ = [
     "observe_points",
     "observe_posed_bodies",
     "torso_facing",
+    "trunk_tilt_deg",
 ]
 
 #: The 12 limb joints in the order :func:`torso_facing` expects (names of SMPL joints and of
@@ -198,8 +199,26 @@ def torso_facing(limbs: torch.Tensor) -> torch.Tensor:
     """
     hip_l, hip_r, sh_l, sh_r = limbs[:, 0], limbs[:, 1], limbs[:, 6], limbs[:, 7]
     across = (hip_l - hip_r) + (sh_l - sh_r)
-    up = (sh_l + sh_r - hip_l - hip_r) / 2
-    return F.normalize(torch.cross(across, up, dim=-1), dim=-1)
+    return F.normalize(torch.cross(across, _trunk_axis(limbs), dim=-1), dim=-1)
+
+
+def _trunk_axis(limbs: torch.Tensor) -> torch.Tensor:
+    """(B,3) hip midpoint to shoulder midpoint of (B,12,3) limb joints (:data:`LIMB_ORDER`)."""
+    return (limbs[:, 6] + limbs[:, 7] - limbs[:, 0] - limbs[:, 1]) / 2
+
+
+def trunk_tilt_deg(pred_limbs: torch.Tensor, true_limbs: torch.Tensor) -> torch.Tensor:
+    """(B,) degrees between the predicted and true trunk axes (hip midpoint to shoulder
+    midpoint) in one frame, WITHOUT alignment: the whole-body lean (towards or away from the
+    camera, or sideways) that Procrustes-aligned errors remove.
+
+    Args:
+        pred_limbs, true_limbs: (B,12,3) limb joints (:data:`LIMB_ORDER`) in one frame (e.g.
+            the camera's; any units).
+    """
+    cos = (F.normalize(_trunk_axis(pred_limbs), dim=-1)
+           * F.normalize(_trunk_axis(true_limbs), dim=-1)).sum(-1)  # fmt: skip
+    return torch.rad2deg(torch.arccos(cos.clamp(-1.0, 1.0)))
 
 
 def facing_flips(

@@ -16,6 +16,7 @@ from fitting.mocap_views import (
     look_down_cameras,
     observe_posed_bodies,
     torso_facing,
+    trunk_tilt_deg,
 )
 
 
@@ -89,3 +90,18 @@ def test_observe_posed_bodies_centres_and_labels():
     # 0.9 m away the wrists (0.63 m out) leave the 1000 px image: unlabelled
     assert obs.confidence[2, 13] == 0 and obs.confidence[0, 13] == 1
     assert truth.focal.tolist() == [1500.0] * 3 and obs.masks == [None] * 3
+
+
+def test_trunk_tilt_is_the_lean_between_trunk_axes():
+    """A body leaned by a known angle about the camera's x axis (towards the camera) or
+    turned about its own vertical: the tilt is the lean, and a turn about the trunk's own
+    axis is no tilt."""
+    ref = _rest_limbs(0.0)
+    for deg in (0.0, 10.0, 35.0, 90.0):
+        aa = torch.tensor([math.radians(deg), 0.0, 0.0], dtype=torch.float64)
+        lean = axis_angle_to_matrix(aa)
+        got = trunk_tilt_deg(ref @ lean.T, ref)
+        assert float(got[0]) == pytest.approx(deg, abs=1e-6), deg
+    # turning about the vertical leaves a vertical trunk vertical (up to the rest pose's
+    # slight forward lean)
+    assert float(trunk_tilt_deg(_rest_limbs(math.radians(70)), ref)[0]) < 3.0
