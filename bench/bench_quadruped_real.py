@@ -3,7 +3,8 @@
 Usage:
     python bench/bench_quadruped_real.py [--n 48] [--seed 0] [--pose-prior both|default|none]
         [--random-poses N] [--clusters sit,stand] [--yaws 0,180] [--pose-prior-file FILE]
-        [--shuffle-tails] [--holdout] [--truncate FRAC] [--set KEY=VALUE]
+        [--shuffle-tails] [--holdout] [--truncate FRAC] [--shapes prior|generator]
+        [--ear-jitter-deg DEG] [--families dog,cat] [--set KEY=VALUE]
 
 Cases (all four families in turn, the posture clusters stand / sit / lie / lie_lateral in
 turn within each family where the family has them): a HELD-OUT perturbed library pose
@@ -30,13 +31,21 @@ each setting. ``--cluster-start`` adds one more start per case, the representati
 posture cluster at the true facing (an oracle bound for posture hypotheses). ``--truncate
 FRAC`` cuts each image off FRAC of the body's box height above its bottom
 (``fitting.synthetic.crop_bottom``: a body cut by the image border, its paws or hooves and
-their keypoints out of the picture). Figures are appended to bench/results/quadruped_real.txt.
+their keypoints out of the picture). ``--shapes generator`` draws each case's shape from the
+generator's own bodies of its family (``bodymodels/data/demr_quadruped_family_samples.npz``,
+the archetypes the shape space was learned from: pendant, pricked and sideways ears as the
+breeds carry them) instead of the family's Gaussian, whose mean holds every ear half-way;
+``--ear-jitter-deg`` turns each true ear by that SD about each axis (attention and mood). The
+ears are scored in 3D either way: the angle between the fitted and the true ear direction in
+the head frame (``priors.ear_carriage``), and how often the nearest carriage (erect / drop /
+semi) is the true one. Figures are appended to bench/results/quadruped_real.txt.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -51,6 +60,7 @@ from fitting.metrics import pa_mpvpe, pck, pck_norm_mask_area
 from fitting.problem import BodyParams
 from fitting.run import resolve_holdout
 from fitting.synthetic import crop_bottom, make_synthetic
+from priors.ear_carriage import ear_carriage_prior_for_model
 from priors.posture_library import FAMILIES
 from priors.posture_prior import TEST_SEED, library_samples
 from priors.postures import TAIL_PARTS, classify_posture, posture_clusters
@@ -58,6 +68,10 @@ from priors.postures import TAIL_PARTS, classify_posture, posture_clusters
 LAYOUT = "stanford_extra24"
 CLUSTERS = ("stand", "sit", "lie", "lie_lateral")
 STANDING_GROUPS = ("stand", "walk", "trot", "gallop")
+#: The built-in quadruped generator's bodies (``--shapes generator``).
+GENERATOR_SAMPLES = Path(__file__).resolve().parents[1] / (
+    "bodymodels/data/demr_quadruped_family_samples.npz"
+)
 SPINE = ("pelvis0", "spine", "spine0", "spine1", "spine2", "spine3")
 #: viewpoints: yaw multiples of 45° (0 frontal, 90 side, 180 rear) jittered by ±this
 YAW_JITTER_DEG = 10.0
@@ -66,18 +80,22 @@ PITCH_RANGE_DEG = (0.0, 30.0)  # eye level to 30° down
 
 def make_cases(
     model, shape_prior, n: int, seed: int, clusters=CLUSTERS, yaws_deg=None,
-    shuffle_tails: bool = False,
+    shuffle_tails: bool = False, shapes: str = "prior", ear_jitter_deg: float = 0.0,
+    families: tuple[str, ...] = FAMILIES,
 ) -> dict:  # fmt: skip
     """``n`` cases: family, cluster, library entry, body pose (J-1,3), posture root (3,3),
     betas (S,), yaw (radians) each (see the module docstring). ``clusters`` restricts the
     postures, ``yaws_deg`` the viewpoints (base yaws in degrees, 0 frontal, 90 side, 180 rear,
-    each jittered by :data:`YAW_JITTER_DEG`; None: the multiples of 45)."""
+    each jittered by :data:`YAW_JITTER_DEG`; None: the multiples of 45); ``shapes`` and
+    ``ear_jitter_deg`` as ``--shapes`` / ``--ear-jitter-deg`` (module docstring); ``families``
+    the families drawn, in turn."""
     rng = np.random.default_rng(seed)
+    gen = np.load(GENERATOR_SAMPLES) if shapes == "generator" else None
     yaws = np.arange(0.0, 360.0, 45.0) if yaws_deg is None else np.asarray(yaws_deg, float)
     s = library_samples(model, "test", 8, TEST_SEED + seed, include_authored=False)
     groups, fams = np.array(s.groups), np.array(s.families)
     cases = {k: [] for k in ("family", "cluster", "name", "pose", "root", "betas", "yaw")}
-    families = [f for f in FAMILIES if np.any((fams == f) & np.isin(groups, clusters))]
+    families = [f for f in families if np.any((fams == f) & np.isin(groups, clusters))]
     if not families:
         raise SystemExit(f"no {'/'.join(clusters)} library poses")
     for i in range(n):
@@ -92,9 +110,24 @@ def make_cases(
         cases["pose"].append(s.poses[k, 1:])
         cases["root"].append(s.roots[k])
         cls = shape_prior.class_index(family)
-        cases["betas"].append(shape_prior.sample(cls, 1, rng)[0])
+        if gen is None:
+            cases["betas"].append(shape_prior.sample(cls, 1, rng)[0])
+        else:
+            fam_rows = np.flatnonzero(gen["family_names"][gen["family"]] == family)
+            row = gen["betas"][int(rng.choice(fam_rows))][: model.num_betas]
+            cases["betas"].append(torch.as_tensor(row, dtype=model.v_template.dtype))
         yaw = yaws[rng.integers(0, len(yaws))] + rng.uniform(-YAW_JITTER_DEG, YAW_JITTER_DEG)
         cases["yaw"].append(np.radians(yaw))
+    if ear_jitter_deg > 0:
+        for name in ("LEar", "REar"):
+            j = model.joint_names.index(name) - 1  # no root row
+            for k in range(n):
+                turn = axis_angle_to_matrix(
+                    torch.as_tensor(rng.normal(0.0, np.radians(ear_jitter_deg), 3))
+                )
+                pose = torch.as_tensor(cases["pose"][k]).clone()
+                pose[j] = matrix_to_axis_angle(turn @ axis_angle_to_matrix(pose[j].double()))
+                cases["pose"][k] = pose.to(torch.as_tensor(cases["pose"][k]).dtype)
     if shuffle_tails:  # any posture with any tail carriage: tails permuted within a family
         tail = [model.joint_names.index(j) - 1 for j in TAIL_PARTS["tail"]]  # no root row
         fam = np.asarray(cases["family"])
@@ -118,6 +151,21 @@ def _plausibility(model, limits, pose: torch.Tensor) -> dict[str, np.ndarray]:
         "twist": sp[..., 2].abs().sum(-1).numpy(),
         "limit": worst.double().numpy(),
     }
+
+
+def _ear_scores(ears, fit: BodyParams, truth: BodyParams) -> dict[str, list]:
+    """Per case: the angle (deg) between fitted and true ear directions in the head frame,
+    mean of both ears, and the nearest carriage of the fit and of the truth."""
+    dirs, names = [], []
+    for p in (fit, truth):
+        b = p.betas.double()
+        rot = axis_angle_to_matrix(p.pose[:, list(ears.ear_joints)].double())
+        prior = ears.double()
+        dirs.append(prior.directions(b, rot))
+        names.append(prior.classify(b, rot))
+    cos = (dirs[0] * dirs[1]).sum(-1).clamp(-1.0, 1.0)
+    deg = torch.rad2deg(torch.acos(cos)).mean(-1)
+    return {"ear_deg": deg.tolist(), "ear_carriage": names[0], "true_carriage": names[1]}
 
 
 def cluster_start(model, shape_prior, cases, sl, syn, roots) -> BodyParams:
@@ -145,6 +193,8 @@ def run_setting(
     ear tips are held out of the fit, as for the real dogs, and scored (PCK@0.15 of the
     square root of the mask area, against their noisy projections)."""
     res = {k: [] for k in ("pa", "flip", "posture", "truth_posture", "bend", "twist", "limit")}
+    res.update(ear_deg=[], ear_carriage=[], true_carriage=[])
+    ears = ear_carriage_prior_for_model(model)
     res["held"] = {name: [] for name in HELD_OUT}
     held = torch.as_tensor(resolve_holdout(HELD_OUT, LAYOUT))
     t_total, n = 0.0, len(cases["family"])
@@ -194,6 +244,9 @@ def run_setting(
             res["truth_posture"].append(classify_posture(syn.joints[i].numpy(), u))
         for k, v in _plausibility(model, limits, p.pose[:, :].double().cpu()).items():
             res[k] += v.tolist()
+        if ears is not None:
+            for k, v in _ear_scores(ears, p, syn.truth).items():
+                res[k] += v
     res["seconds"] = t_total / n
     return res
 
@@ -229,6 +282,20 @@ def summarise(label: str, cases, res) -> list[str]:
         if m.any()
     ]
     lines.append("  by family: " + "; ".join(by_family))
+    if res["ear_deg"]:
+        deg = np.asarray(res["ear_deg"])
+        fitc, truec = np.asarray(res["ear_carriage"]), np.asarray(res["true_carriage"])
+        per = "; ".join(
+            f"{c} n={np.sum(truec == c)} {deg[truec == c].mean():.1f}° "
+            f"right {np.mean(fitc[truec == c] == c) * 100:.0f}%"
+            for c in ("erect", "drop", "semi")
+            if np.any(truec == c)
+        )
+        lines.append(
+            f"  ears in 3D (head frame): direction error mean {deg.mean():.1f}° median "
+            f"{np.median(deg):.1f}°; carriage right {np.mean(fitc == truec) * 100:.0f}%; by true "
+            f"carriage: {per}"
+        )
     every = [h for v in res["held"].values() for h in v]
     if every:
         parts = ", ".join(f"{n} {np.mean(v):.2f}" for n, v in res["held"].items() if v)
@@ -284,6 +351,19 @@ def main() -> None:
         help="cut each image off this fraction of the body's box height above its bottom "
              "(a body cut by the image border; default: %(default)s)",
     )  # fmt: skip
+    ap.add_argument(
+        "--shapes", choices=("prior", "generator"), default="prior",
+        help="shapes: drawn from the family's shape prior, or the generator's own bodies "
+             "(archetypes; their ears as the breeds carry them)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--families", default=",".join(FAMILIES),
+        help="families of the cases, drawn in turn (comma list; default: %(default)s)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--ear-jitter-deg", type=float, default=0.0,
+        help="SD (degrees, per axis) of a random turn of each true ear (default: %(default)s)",
+    )  # fmt: skip
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="FitConfig setting for the fits, repeatable (e.g. "
                          "quadruped.posture_runner_up=False)")  # fmt: skip
@@ -297,14 +377,18 @@ def main() -> None:
         cfg.weights.learned_pose_prior = args.learned_pose_weight
     clusters = tuple(c for c in args.clusters.split(",") if c)
     yaws = None if args.yaws is None else [float(y) for y in args.yaws.split(",") if y]
-    cases = make_cases(model, shape_prior, args.n, args.seed, clusters, yaws, args.shuffle_tails)
+    cases = make_cases(model, shape_prior, args.n, args.seed, clusters, yaws, args.shuffle_tails,
+                       args.shapes, args.ear_jitter_deg,
+                       tuple(f for f in args.families.split(",") if f))  # fmt: skip
     w = cfg.weights.learned_pose_prior
     lines = [run_header(f"bench_quadruped_real n={args.n} seed={args.seed} layout={LAYOUT} "
                         f"model={model.name} learned_pose_prior={w:g} "
                         f"clusters={','.join(clusters)} yaws={args.yaws or 'all'} "
                         f"set={','.join(args.set) or '-'} "
                         f"shuffle_tails={args.shuffle_tails} holdout={args.holdout} "
-                        f"truncate={args.truncate:g}")]  # fmt: skip
+                        f"truncate={args.truncate:g} shapes={args.shapes} "
+                        f"ear_jitter_deg={args.ear_jitter_deg:g} "
+                        f"families={args.families}")]  # fmt: skip
     settings = ("none", "default") if args.pose_prior == "both" else (args.pose_prior,)
     for setting in settings:
         prior = default_pose_prior(model) if setting == "default" else None

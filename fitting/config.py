@@ -151,6 +151,21 @@ class ClassSettings:
             "abducted 15-23 deg); at 1.0 by at most 3.4 deg (bench/bench_joint_limits.py)"
         },
     )
+    ear_carriage: float = field(
+        default=0.0,
+        metadata={
+            "help": "weight of the ear-carriage prior (twice its NLL: a mixture of erect, drop "
+            "and semi carriages weighted by the breeds' census, priors/ear_carriage.py) charged "
+            "on the ears instead of the L2 pose prior, on models with ears; 0 (default): off. "
+            "Measured, not adopted: 12 StanfordExtra dogs (ear tips, tail end, chin held out) "
+            "held-out PCK@0.15 / IoU 0.625 / 0.851 at 0, 0.597 / 0.839 at 1e-3, 0.653 / 0.834 "
+            "at 5e-3, 0.708 / 0.838 at 1e-2, 0.736 / 0.849 at 3e-2 (drop-eared breeds: their "
+            "ears hang instead of splaying; postures change on 3 dogs); generator dogs "
+            "(bench_quadruped_real.py --shapes generator --families dog --ear-jitter-deg 10 "
+            "--holdout, 48) ear direction error 35.0 deg at 0, 44.2 / 44.1 / 44.4 deg at "
+            "1e-3 / 1e-2 / 3e-2 (semi carriages pulled to drop)"
+        },
+    )
     learned_pose_prior: float | None = field(
         default=None,
         metadata={

@@ -75,6 +75,7 @@ from fitting.silhouette import CropGrid, hard_iou, make_crop_grid, outline_term,
 from fitting.stages import POSE_VARS as _POSE_VARS
 from fitting.stages import FitterStages
 from fitting.state import FitState, take_rows
+from priors.ear_carriage import ear_carriage_prior_for_model
 
 __all__ = ["BodyFitter", "FitOutput", "yaw_hypotheses"]
 
@@ -148,6 +149,15 @@ class BodyFitter(FitterStages):
             stage; None: :func:`fitting.alternatives.default_postures` (sit, lie and lateral
             lying for SMAL-tree quadrupeds, none for humans); ``()``: the yaw hypotheses only.
             The winning start's name is recorded in ``FitQuality.posture``.
+        exemplars: human motion-capture exemplar starts (:mod:`fitting.exemplar_starts`);
+            None: the shipped default.
+        ear_prior: a ``priors.ear_carriage.EarCarriagePrior`` of ``model`` charged instead of
+            the L2 pose prior on the ears, None for none, or ``"default"``: the model's own
+            (:func:`priors.ear_carriage.ear_carriage_prior_for_model`, weights of
+            ``shape_prior``'s families) when ``ClassSettings.ear_carriage`` > 0 (off by
+            default) and the model has ears. Weighted by ``ClassSettings.ear_carriage``. The
+            nearest carriage of every fit of a model with ears is recorded in
+            ``FitQuality.ear_carriage`` either way.
     """
 
     def __init__(
@@ -159,12 +169,23 @@ class BodyFitter(FitterStages):
         pose_prior=None,
         postures=None,
         exemplars=None,
+        ear_prior="default",
     ) -> None:
         self.model = model
         self.config = config or FitConfig()
         self._class_cfg = self.config.class_settings(model.body_class)
         self.priors = FitPriors(
-            model, shape_prior, joint_limits, pose_prior, self._class_cfg.learned_pose_robust
+            model,
+            shape_prior,
+            joint_limits,
+            pose_prior,
+            self._class_cfg.learned_pose_robust,
+            ear_prior if ear_prior != "default" else self._default_ear_prior(model, shape_prior),
+        )
+        #: the ear model that names each fit's carriage (``FitQuality.ear_carriage``), whether
+        #: or not its prior is charged
+        self._ear_record = self.priors.ear_prior or ear_carriage_prior_for_model(
+            model, tuple(getattr(shape_prior, "class_names", ()) or ())
         )
         self.dtype = model.v_template.dtype
         self._parts = part_moves(model)
@@ -197,6 +218,12 @@ class BodyFitter(FitterStages):
         ``ClassSettings.learned_pose_prior_final``, unset: :attr:`learned_pose_weight`."""
         w = self._class_cfg.learned_pose_prior_final
         return self.learned_pose_weight if w is None else w
+
+    def _default_ear_prior(self, model: BodyModel, shape_prior):
+        if self._class_cfg.ear_carriage <= 0:
+            return None
+        names = tuple(getattr(shape_prior, "class_names", ()) or ())
+        return ear_carriage_prior_for_model(model, names)
 
     @property
     def _annealing(self) -> bool:
@@ -257,6 +284,10 @@ class BodyFitter(FitterStages):
                 + self._pose_weight * terms["pose"]
                 + self._limit_weight * terms["limits"]
             )
+            ears = pr.ear_energy(st.betas, rot[:, 1:], tg["class_index"], tg["class_probs"])
+            if ears is not None:
+                terms["ears"] = ears
+                total = total + self._class_cfg.ear_carriage * ears
             if "learned_pose" in terms:  # the stage's weight (_fit sets it per stage)
                 wl = tg.get("learned_pose_weight", self.learned_pose_weight)
                 total = total + wl * terms["learned_pose"]
@@ -715,6 +746,10 @@ class BodyFitter(FitterStages):
                 )
                 ious[sidx.cpu()] = hard_iou(vpx, depth, self.model.faces, grid).cpu()
         plaus = plausibility(self.model, self.joint_limits, fitted.betas, fitted.pose)
+        carriages = None
+        if self._ear_record is not None:
+            ear_rot = st.rotations()[:, list(self._ear_record.ear_joints)]
+            carriages = self._ear_record.to(dtype=ear_rot.dtype).classify(st.betas, ear_rot)
         for k, i in enumerate(vidx.tolist()):
             params0.betas[i] = fitted.betas[k]
             params0.pose[i] = fitted.pose[k]
@@ -735,6 +770,8 @@ class BodyFitter(FitterStages):
                 hypothesis=int(best[k]),
                 posture=self._posture_name(int(best[k]), init is not None),
                 iterations=int(iters[k]),
+                ear_energy=float(terms["ears"][k]) if "ears" in terms else float("nan"),
+                ear_carriage=carriages[k] if carriages is not None else "",
                 **plaus[k],
             )
         return self._output(obs, params0, quality, principal)

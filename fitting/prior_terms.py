@@ -1,5 +1,6 @@
 """The prior terms of a fit: class-selective shape prior, pose prior (L2 on the local
-rotations, or a learned Gaussian/mixture on the joints it covers) and joint limits.
+rotations, or a learned Gaussian/mixture on the joints it covers), the ear-carriage prior
+(``priors.ear_carriage``) and joint limits.
 
 :class:`FitPriors` holds the priors of one model and evaluates them per problem; the fitter
 (:class:`fitting.fitter.BodyFitter`) weights and adds them to its objective. Pose arguments
@@ -44,6 +45,8 @@ class FitPriors:
             out. One of another dtype is copied (the caller's stays as it was).
         pose_robust_scale: ``τ`` > 0 charges the learned prior's energy ``E`` as
             :func:`robust_energy` ``τ log(1 + E/τ)`` (0: ``E`` itself).
+        ear_prior: a ``priors.ear_carriage.EarCarriagePrior`` of this model, or None. The ear
+            joints it covers leave the L2 prior (their twist stays within the joint limits).
     """
 
     def __init__(
@@ -53,6 +56,7 @@ class FitPriors:
         joint_limits=None,
         pose_prior=None,
         pose_robust_scale: float = 0.0,
+        ear_prior=None,
     ) -> None:
         self.model = model
         self.dtype = model.v_template.dtype
@@ -67,6 +71,38 @@ class FitPriors:
         self.pose_robust_scale = float(pose_robust_scale)
         if pose_prior is not None:
             self._use_pose_prior(pose_prior)
+        self.ear_prior = None
+        if ear_prior is not None:
+            self._use_ear_prior(ear_prior)
+
+    def _use_ear_prior(self, prior) -> None:
+        """Take ``prior`` (in this model's dtype); its ear joints leave the L2 prior."""
+        nj = self.model.num_joints
+        if max(prior.ear_joints) >= nj or 0 in prior.ear_joints:
+            raise ValueError(f"ear prior joints {prior.ear_joints} do not fit a {nj}-joint model")
+        self.ear_prior = prior.to(dtype=self.dtype, device=self.model.v_template.device)
+        keep = self.l2_joints
+        if keep is None:
+            keep = torch.ones(nj - 1, dtype=self.dtype, device=self.model.v_template.device)
+        keep = keep.clone()
+        keep[torch.as_tensor(prior.ear_joints) - 1] = 0.0
+        self.l2_joints = keep
+
+    def ear_energy(
+        self,
+        betas: torch.Tensor,
+        body_rot: torch.Tensor,
+        cls: torch.Tensor | None,
+        probs: torch.Tensor | None,
+    ) -> torch.Tensor | None:
+        """(N,) ear-carriage energy (twice the NLL above its floor) of shapes (N,S) and local
+        rotations (N,J-1,3,3) of the non-root joints, each row weighted by its class's
+        carriages (:meth:`classes_of`); None without an ear prior."""
+        if self.ear_prior is None:
+            return None
+        ears = body_rot[:, [j - 1 for j in self.ear_prior.ear_joints]]
+        classes = self.classes_of(betas, cls, probs) if self.shape_prior is not None else None
+        return self.ear_prior(betas, ears, classes)
 
     def _use_pose_prior(self, prior) -> None:
         """Check ``prior`` against the model; the L2 prior keeps only the joints it leaves."""

@@ -196,6 +196,10 @@ class FitQuality:
         posture: the posture start that won: ``"stand"`` (the yaw hypotheses start from the
             rest pose), a posture's name (e.g. ``"sit"``), ``"init"`` (the given
             initialisation); empty for a failed fit.
+        ear_energy: the ear-carriage prior's energy (``priors.ear_carriage``, twice the NLL
+            above its floor); NaN when the fit used none.
+        ear_carriage: the carriage both fitted ears are nearest (``"erect"``, ``"drop"``,
+            ``"semi"``); empty for a model without ears or a failed fit.
     """
 
     status: str = "ok"
@@ -219,3 +223,5 @@ class FitQuality:
     spine_torsion_deg: float = float("nan")
     paw_plane_pct: float = float("nan")
     posture: str = ""
+    ear_energy: float = float("nan")
+    ear_carriage: str = ""

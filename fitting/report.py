@@ -76,7 +76,7 @@ _PLAUSIBILITY_COUNTS = {"limit_worst_deg": 5.0, "spine_lateral_deg": 30.0}
 def plausibility_summary(records: list[dict]) -> dict:
     """Mean and max of each plausibility field over ``records`` (their ``quality``; NaNs and
     missing values ignored), how many fits exceed 5 deg over a joint limit and 30 deg of spine
-    lateral bending, and the count of each chosen posture."""
+    lateral bending, and the count of each chosen posture and fitted ear carriage."""
     out: dict = {}
     for f in _PLAUSIBILITY:
         vals = [(r.get("quality") or {}).get(f) for r in records]
@@ -92,6 +92,9 @@ def plausibility_summary(records: list[dict]) -> dict:
             )
     postures = [(r.get("quality") or {}).get("posture") or "" for r in records]
     out["posture"] = {p: postures.count(p) for p in sorted(set(postures)) if p}
+    ears = [(r.get("quality") or {}).get("ear_carriage") or "" for r in records]
+    if any(ears):
+        out["ear_carriage"] = {e: ears.count(e) for e in sorted(set(ears)) if e}
     return out
 
 

@@ -1,0 +1,346 @@
+"""Ear carriage: a mixture prior over the direction an ear points, relative to the head.
+
+Why
+---
+A quadruped's ear carriage is bimodal or trimodal, not Gaussian: dogs' ears are pendant (drop,
+folded) or pricked (erect), a few held semi-erect, rose or sideways. A unimodal prior (the
+family shape Gaussian holds the carriage at its mean, the L2 pose prior at the shape's own)
+settles on the mean of those modes, ears held out sideways ~35° below the horizontal: a carriage
+almost no dog has. Where the ear tips are not labelled (occluded, held out, never annotated),
+that is where the fit leaves them.
+
+What
+----
+In the *head frame* of the shaped rest body — lateral axis from the right to the left ear base,
+forward from the ear bases' midpoint to the nose, up = forward × lateral (the axes of DeMR's
+body frame: +X left, +Y up, +Z forward) — each ear's unit direction ``d`` (ear joint -> ear
+tip keypoint, rotated by the ear's local rotation; the right ear mirrored onto the left) has
+the density of a von Mises-Fisher mixture
+
+    p(d) = sum_k w_ck  kappa_k / (2 pi (1 - exp(-2 kappa_k)))  exp(kappa_k (mu_k . d - 1))
+
+over the carriages :data:`CARRIAGES` (erect, drop, semi), with weights ``w_ck`` of the animal's
+family ``c`` (:data:`FAMILY_CARRIAGE_WEIGHTS`). The energy is twice the negative log-likelihood
+of both ears above the best value any carriage's mean direction reaches
+(:meth:`EarCarriagePrior.nll_floor`), as the learned pose priors' (``priors.pose``).
+
+The frame and the directions come from keypoints of the shaped rest body (ear bases, nose, ear
+tips of the StanfordExtra-24 layout) and the ears' local rotations, so the prior means the same
+on the built-in quadruped and on official SMAL files whatever their native rest frame, and it
+follows the shape: a shape whose ears already hang pays nothing to keep them there.
+
+Where the numbers come from
+---------------------------
+- Mean directions: the generator's pendant (beagle, dachshund), pricked (German shepherd,
+  chihuahua, cat, horse) and sideways (greyhound's rose ear, cattle) ears
+  (``bodymodels.quadruped_gen.families``, authored from breed standards), measured in this head
+  frame (``tests/test_ear_carriage.py`` checks each archetype lands on its carriage).
+- Spread: ``kappa`` 6 (a circular SD of ~24°): ears move with attention and mood — pricked
+  forward, laid back, relaxed — by 20-30° about their carriage.
+- Dogs' weights: the carriage of each of the 120 breeds of the Stanford Dogs / StanfordExtra
+  collection (:data:`STANFORD_DOGS_EAR_CARRIAGE`, from the breeds' FCI/AKC standards: pendant
+  and folded ears are ``drop``; pricked ``erect``; rose, semi-erect and tipped ``semi``; breeds
+  shown cropped in most photographs are counted as seen). Cats, horses and hippos prick their
+  ears, cattle carry them sideways (pendulous in zebu breeds).
+
+Use and measurements
+--------------------
+The fitter charges it when ``ClassSettings.ear_carriage`` > 0 (``--fit-quadruped-ear-carriage``;
+off by default, the figures are in that field's help) and names every fit's nearest carriage in
+``FitQuality.ear_carriage`` either way. It is not the default because it is not measured
+better where the truth is known: on the generator's own dogs the fitted shape already carries
+the ears as the true one does (pendant within 16°), and the prior pulls the semi carriages to
+the drop one. On the real sample dogs, all of pendant- or fold-eared breeds, it makes the
+ears hang instead of splaying, but its weight moves the posture choice of some of them.
+Pricked ears are not recovered with or without it: they stand above the head's outline, where
+the soft silhouette has no gradient, and turning a pendant ear erect is a shape change the
+ear joints' ranges do not allow.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from bodymodels.model import BodyModel
+
+__all__ = [
+    "CARRIAGES",
+    "FAMILY_CARRIAGE_WEIGHTS",
+    "STANFORD_DOGS_EAR_CARRIAGE",
+    "EarCarriage",
+    "EarCarriagePrior",
+    "carriage_census",
+    "ear_carriage_prior_for_model",
+]
+
+log = logging.getLogger(__name__)
+
+#: Keypoint layout whose ear bases, nose and ear tips define the head frame and the ears.
+EAR_LAYOUT = "stanford_extra24"
+#: Indices in :data:`EAR_LAYOUT`: left / right ear base, nose, left / right ear tip.
+_LEFT_BASE, _RIGHT_BASE, _NOSE, _LEFT_TIP, _RIGHT_TIP = 14, 15, 16, 18, 19
+
+
+@dataclass(frozen=True)
+class EarCarriage:
+    """One carriage of the mixture.
+
+    Attributes:
+        name: ``erect``, ``drop`` or ``semi``.
+        direction: (3,) unit direction of the left ear (base -> tip) in the head frame
+            (+X out to the left, +Y up, +Z forward towards the nose).
+        kappa: von Mises-Fisher concentration (1/rad² near the mean).
+    """
+
+    name: str
+    direction: tuple[float, float, float]
+    kappa: float
+
+
+def _unit(v: tuple[float, float, float]) -> tuple[float, float, float]:
+    n = math.sqrt(sum(x * x for x in v))
+    return tuple(x / n for x in v)  # type: ignore[return-value]
+
+
+#: Concentration of every carriage: a circular SD of ~24° (module docstring).
+CARRIAGE_KAPPA = 6.0
+#: The carriages, in the head frame of the left ear (module docstring: their sources).
+CARRIAGES: tuple[EarCarriage, ...] = (
+    EarCarriage("erect", _unit((0.35, 0.65, -0.68)), CARRIAGE_KAPPA),
+    EarCarriage("drop", _unit((0.42, -0.87, 0.25)), CARRIAGE_KAPPA),
+    EarCarriage("semi", _unit((0.96, -0.15, 0.02)), CARRIAGE_KAPPA),
+)
+
+#: Ear carriage of each breed of the Stanford Dogs collection (ImageNet's 120 dog synsets, the
+#: breeds StanfordExtra annotates), from the breed standards (module docstring).
+STANFORD_DOGS_EAR_CARRIAGE: dict[str, str] = {
+    "Chihuahua": "erect", "Japanese_spaniel": "drop", "Maltese_dog": "drop",
+    "Pekinese": "drop", "Shih-Tzu": "drop", "Blenheim_spaniel": "drop", "papillon": "erect",
+    "toy_terrier": "erect", "Rhodesian_ridgeback": "drop", "Afghan_hound": "drop",
+    "basset": "drop", "beagle": "drop", "bloodhound": "drop", "bluetick": "drop",
+    "black-and-tan_coonhound": "drop", "Walker_hound": "drop", "English_foxhound": "drop",
+    "redbone": "drop", "borzoi": "semi", "Irish_wolfhound": "semi",
+    "Italian_greyhound": "semi", "whippet": "semi", "Ibizan_hound": "erect",
+    "Norwegian_elkhound": "erect", "otterhound": "drop", "Saluki": "drop",
+    "Scottish_deerhound": "semi", "Weimaraner": "drop", "Staffordshire_bullterrier": "semi",
+    "American_Staffordshire_terrier": "semi", "Bedlington_terrier": "drop",
+    "Border_terrier": "drop", "Kerry_blue_terrier": "drop", "Irish_terrier": "drop",
+    "Norfolk_terrier": "drop", "Norwich_terrier": "erect", "Yorkshire_terrier": "erect",
+    "wire-haired_fox_terrier": "drop", "Lakeland_terrier": "drop", "Sealyham_terrier": "drop",
+    "Airedale": "drop", "cairn": "erect", "Australian_terrier": "erect",
+    "Dandie_Dinmont": "drop", "Boston_bull": "erect", "miniature_schnauzer": "drop",
+    "giant_schnauzer": "drop", "standard_schnauzer": "drop", "Scotch_terrier": "erect",
+    "Tibetan_terrier": "drop", "silky_terrier": "erect", "soft-coated_wheaten_terrier": "drop",
+    "West_Highland_white_terrier": "erect", "Lhasa": "drop", "flat-coated_retriever": "drop",
+    "curly-coated_retriever": "drop", "golden_retriever": "drop", "Labrador_retriever": "drop",
+    "Chesapeake_Bay_retriever": "drop", "German_short-haired_pointer": "drop",
+    "vizsla": "drop", "English_setter": "drop", "Irish_setter": "drop", "Gordon_setter": "drop",
+    "Brittany_spaniel": "drop", "clumber": "drop", "English_springer": "drop",
+    "Welsh_springer_spaniel": "drop", "cocker_spaniel": "drop", "Sussex_spaniel": "drop",
+    "Irish_water_spaniel": "drop", "kuvasz": "drop", "schipperke": "erect",
+    "groenendael": "erect", "malinois": "erect", "briard": "drop", "kelpie": "erect",
+    "komondor": "drop", "Old_English_sheepdog": "drop", "Shetland_sheepdog": "semi",
+    "collie": "semi", "Border_collie": "semi", "Bouvier_des_Flandres": "drop",
+    "Rottweiler": "drop", "German_shepherd": "erect", "Doberman": "erect",
+    "miniature_pinscher": "erect", "Greater_Swiss_Mountain_dog": "drop",
+    "Bernese_mountain_dog": "drop", "Appenzeller": "drop", "EntleBucher": "drop",
+    "boxer": "drop", "bull_mastiff": "drop", "Tibetan_mastiff": "drop",
+    "French_bulldog": "erect", "Great_Dane": "drop", "Saint_Bernard": "drop",
+    "Eskimo_dog": "erect", "malamute": "erect", "Siberian_husky": "erect",
+    "affenpinscher": "erect", "basenji": "erect", "pug": "drop", "Leonberg": "drop",
+    "Newfoundland": "drop", "Great_Pyrenees": "drop", "Samoyed": "erect",
+    "Pomeranian": "erect", "chow": "erect", "keeshond": "erect", "Brabancon_griffon": "semi",
+    "Pembroke": "erect", "Cardigan": "erect", "toy_poodle": "drop", "miniature_poodle": "drop",
+    "standard_poodle": "drop", "Mexican_hairless": "erect", "dingo": "erect", "dhole": "erect",
+    "African_hunting_dog": "erect",
+}  # fmt: skip
+
+#: Smallest weight a carriage gets in any family (a rare carriage stays possible).
+MIN_CARRIAGE_WEIGHT = 0.02
+
+
+def carriage_census(table: dict[str, str]) -> tuple[float, ...]:
+    """Fractions of the entries of ``table`` (breed -> carriage name) in :data:`CARRIAGES` order,
+    each raised to at least :data:`MIN_CARRIAGE_WEIGHT` and renormalised."""
+    names = [c.name for c in CARRIAGES]
+    unknown = sorted(set(table.values()) - set(names))
+    if unknown:
+        raise ValueError(f"unknown ear carriages {unknown}; choose from {names}")
+    counts = np.array([sum(v == n for v in table.values()) for n in names], dtype=np.float64)
+    frac = np.maximum(counts / counts.sum(), MIN_CARRIAGE_WEIGHT)
+    return tuple(float(x) for x in frac / frac.sum())
+
+
+#: Carriage weights (erect, drop, semi) per family of the quadruped shape priors; a family not
+#: listed (and an unknown one) takes the carriage that fits best of all families' weights.
+FAMILY_CARRIAGE_WEIGHTS: dict[str, tuple[float, float, float]] = {
+    "dog": carriage_census(STANFORD_DOGS_EAR_CARRIAGE),  # type: ignore[dict-item]
+    "cat": (0.94, 0.03, 0.03),  # pricked; folds (Scottish fold) and laid-back ears are rare
+    "horse": (0.94, 0.02, 0.04),  # pricked, laid back when relaxed or annoyed
+    "cow": (0.04, 0.16, 0.80),  # held sideways; pendulous in zebu breeds
+    "hippo": (0.94, 0.02, 0.04),  # small pricked ears
+}
+
+
+class EarCarriagePrior(torch.nn.Module):
+    """The ear-carriage mixture of one body model (module docstring).
+
+    Build it with :func:`ear_carriage_prior_for_model`. Buffers follow the model's dtype.
+
+    Args:
+        ear_joints: (2,) indices of the left and right ear joints.
+        rest_template: (7,3) rest positions, metres, in the model's native rest frame, of the
+            left / right ear base keypoint, the nose, the left / right ear tip keypoint, the
+            left / right ear joint, at betas zero.
+        rest_dirs: (7,3,S) their change per unit of each beta.
+        family_names: names of the shape prior's classes, in class-index order (weights per
+            :data:`FAMILY_CARRIAGE_WEIGHTS`); empty: one row, the dog's weights.
+        dtype: buffer dtype.
+    """
+
+    def __init__(
+        self,
+        ear_joints: tuple[int, int],
+        rest_template: torch.Tensor,
+        rest_dirs: torch.Tensor,
+        family_names: tuple[str, ...] = (),
+        dtype: torch.dtype = torch.float32,
+    ) -> None:
+        super().__init__()
+        self.ear_joints = (int(ear_joints[0]), int(ear_joints[1]))
+        self.family_names = tuple(family_names)
+        self.carriage_names = tuple(c.name for c in CARRIAGES)
+        rows = [FAMILY_CARRIAGE_WEIGHTS.get(n) for n in self.family_names] or [
+            FAMILY_CARRIAGE_WEIGHTS["dog"]
+        ]
+        known = [r for r in rows if r is not None]
+        fallback = np.max(np.array(known or [FAMILY_CARRIAGE_WEIGHTS["dog"]]), axis=0)
+        w = np.array([r if r is not None else fallback / fallback.sum() for r in rows])
+        kappa = np.array([c.kappa for c in CARRIAGES])
+        # log of w_ck kappa_k / (2 pi (1 - exp(-2 kappa_k))): the density at each mean direction
+        log_norm = np.log(kappa) - np.log(2 * np.pi) - np.log1p(-np.exp(-2 * kappa))
+        self.register_buffer("rest_template", torch.as_tensor(rest_template, dtype=dtype))
+        self.register_buffer("rest_dirs", torch.as_tensor(rest_dirs, dtype=dtype))
+        self.register_buffer(
+            "mu", torch.tensor([c.direction for c in CARRIAGES], dtype=dtype)
+        )  # (K,3)
+        self.register_buffer("kappa", torch.as_tensor(kappa, dtype=dtype))
+        self.register_buffer("log_coef", torch.as_tensor(np.log(w) + log_norm, dtype=dtype))
+        self._floor = self._nll_floor_rows()  # (C,) python floats
+
+    # ------------------------------------------------------------------ geometry
+    def rest_points(self, betas: torch.Tensor) -> torch.Tensor:
+        """(B,7,3) rest points (``rest_template`` rows) of shapes ``betas`` (B,S'), metres."""
+        s = betas.shape[-1]
+        return self.rest_template + torch.einsum("bs,pcs->bpc", betas, self.rest_dirs[..., :s])
+
+    def directions(self, betas: torch.Tensor, ear_rotations: torch.Tensor) -> torch.Tensor:
+        """(B,2,3) unit direction of each ear in the head frame, the right ear mirrored onto
+        the left (+X out, +Y up, +Z forward).
+
+        Args:
+            betas: (B,S') shape coefficients.
+            ear_rotations: (B,2,3,3) local rotations of the left and right ear joints (in the
+                model's native joint frames, as the model's ``pose`` takes them).
+        """
+        p = self.rest_points(betas)
+        lat = _normalise(p[:, 0] - p[:, 1])
+        fw = p[:, 2] - 0.5 * (p[:, 0] + p[:, 1])
+        fw = _normalise(fw - (fw * lat).sum(-1, keepdim=True) * lat)
+        up = torch.linalg.cross(fw, lat, dim=-1)
+        rest = p[:, 3:5] - p[:, 5:7]  # (B,2,3) ear joint -> tip
+        d = _normalise((ear_rotations @ rest[..., None])[..., 0])
+        frame = torch.stack([lat, up, fw], dim=1)  # (B,3,3) rows: the head axes
+        h = torch.einsum("bac,bec->bea", frame, d)  # (B,2,3)
+        mirror = torch.tensor([1.0, -1.0], dtype=h.dtype, device=h.device)
+        return torch.cat([h[..., :1] * mirror[None, :, None], h[..., 1:]], dim=-1)
+
+    # ------------------------------------------------------------------ density
+    def _component_log_density(self, h: torch.Tensor) -> torch.Tensor:
+        """(B,2,C,K) ``log w_ck f_k(d)`` of head-frame directions (B,2,3)."""
+        cos = h @ self.mu.T  # (B,2,K)
+        return self.log_coef[None, None] + (self.kappa * (cos - 1.0))[:, :, None]
+
+    def _nll_floor_rows(self) -> list[float]:
+        with torch.no_grad():
+            # each carriage's mean direction as a batch of one-ear rows: logp (K,1,C)
+            logp = torch.logsumexp(self._component_log_density(self.mu[:, None, :]), -1)
+        # the two-ear NLL floor of class c: both ears at the best of those directions
+        return [float(-2.0 * logp[:, 0, c].max()) for c in range(logp.shape[-1])]
+
+    def nll_floor(self) -> list[float]:
+        """(C,) the two-ear NLL of each class at the best carriage mean (its energy's zero)."""
+        return list(self._floor)
+
+    def forward(
+        self,
+        betas: torch.Tensor,
+        ear_rotations: torch.Tensor,
+        classes: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """(B,) twice the two-ear negative log-likelihood above the class's floor.
+
+        Args:
+            betas: (B,S') shape coefficients.
+            ear_rotations: (B,2,3,3) local rotations of the ear joints (model's joint frames).
+            classes: (B,) long shape-prior class of each row (-1: unknown, the class that fits
+                best); None: class 0.
+        """
+        h = self.directions(betas, ear_rotations)
+        logp = torch.logsumexp(self._component_log_density(h), dim=-1)  # (B,2,C)
+        floor = torch.tensor(self._floor, dtype=h.dtype, device=h.device)
+        energy = -2.0 * logp.sum(1) - 2.0 * floor  # (B,C)
+        if classes is None:
+            return energy[:, 0]
+        known = classes >= 0
+        e = energy.gather(1, classes.clamp_min(0).clamp_max(energy.shape[1] - 1)[:, None])[:, 0]
+        return torch.where(known, e, energy.min(-1).values)
+
+    def classify(self, betas: torch.Tensor, ear_rotations: torch.Tensor) -> list[str]:
+        """The carriage both ears are closest to (largest summed ``kappa mu . d``), per row."""
+        with torch.no_grad():
+            h = self.directions(betas, ear_rotations)
+            score = (self.kappa * (h @ self.mu.T)).sum(1)  # (B,K)
+        return [self.carriage_names[int(k)] for k in score.argmax(-1)]
+
+
+def _normalise(v: torch.Tensor) -> torch.Tensor:
+    return v / v.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+
+
+def ear_carriage_prior_for_model(
+    model: BodyModel, family_names: tuple[str, ...] = ()
+) -> EarCarriagePrior | None:
+    """The ear-carriage prior of ``model``, or None when it has no ``LEar``/``REar`` joints or
+    no StanfordExtra-24 keypoints for the ear bases, nose and ear tips (a human, a model
+    without ears).
+
+    Args:
+        model: the body model.
+        family_names: the shape prior's class names (``ClassShapePrior.class_names``), so that
+            each class gets its family's carriage weights.
+    """
+    names = [n.lower() for n in model.joint_names]
+    if "lear" not in names or "rear" not in names or EAR_LAYOUT not in model.layouts:
+        return None
+    defined = model.keypoint_defined(EAR_LAYOUT)
+    kps = (_LEFT_BASE, _RIGHT_BASE, _NOSE, _LEFT_TIP, _RIGHT_TIP)
+    if not bool(defined[list(kps)].all()):
+        log.info("%s: no ear-carriage prior (its ear or nose keypoints are undefined)", model.name)
+        return None
+    ears = (names.index("lear"), names.index("rear"))
+    jw, vw = model._kp_buffers(EAR_LAYOUT)
+    jw = jw.detach().double()[list(kps)]  # (5,J)
+    vw = vw.detach().double()[list(kps)]  # (5,V)
+    v_t, v_d = model.v_template.detach().double(), model.shapedirs.detach().double()
+    j_t, j_d = model.j_template.detach().double(), model.j_shapedirs.detach().double()
+    kp_t = jw @ j_t + vw @ v_t  # (5,3)
+    kp_d = torch.einsum("kj,jcs->kcs", jw, j_d) + torch.einsum("kv,vcs->kcs", vw, v_d)
+    template = torch.cat([kp_t, j_t[list(ears)]], dim=0)  # (7,3)
+    dirs = torch.cat([kp_d, j_d[list(ears)]], dim=0)  # (7,3,S)
+    return EarCarriagePrior(ears, template, dirs, tuple(family_names), model.v_template.dtype)
