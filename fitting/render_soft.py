@@ -15,7 +15,9 @@ The silhouette of a mesh is the union of its projected triangles. :func:`soft_si
 2. finds the *contour edges* in 2D: an edge is a contour candidate unless it has exactly two
    adjacent faces whose third vertices lie strictly on opposite sides of it (a fold, a boundary
    edge, an edge next to a degenerate or masked face, and a non-manifold edge are candidates).
-   This test uses only positions, so it does not depend on the faces' winding;
+   The side of the third vertex is read off each face's signed area and the direction in
+   which that face runs along the edge, so the test holds whether or not the faces' winding is
+   consistent across the mesh;
 3. keeps the parts of contour edges that lie on the *outline* of the union: each edge is cut into
    pieces of about ``1`` pixel and a piece is kept when a pixel centre looked up just outside it
    (along the normal pointing away from its faces, at 0.5, 1 and 1.5 px) is uncovered or off the
@@ -198,8 +200,24 @@ def _gather_verts(vflat: torch.Tensor, batch: torch.Tensor, vid: torch.Tensor, n
     return vflat.index_select(0, batch * n_verts + vid)
 
 
+def _face_areas(v: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
+    """(B,F) twice the signed 2D area of each face of (B,V,2) positions, in its vertex order
+    (``cross(v1 - v0, v2 - v0)``)."""
+    bsz, n_faces = v.shape[0], faces.shape[0]
+    tri = v.index_select(1, faces.reshape(-1)).reshape(bsz, n_faces, 3, 2)
+    e1 = tri[:, :, 1] - tri[:, :, 0]
+    e2 = tri[:, :, 2] - tri[:, :, 0]
+    return _cross(e1[..., 0], e1[..., 1], e2[..., 0], e2[..., 1])
+
+
 def _winding_coverage(
-    v: torch.Tensor, faces: torch.Tensor, topo: EdgeTopology, face_ok: torch.Tensor, h: int, w: int
+    v: torch.Tensor,
+    faces: torch.Tensor,
+    topo: EdgeTopology,
+    face_ok: torch.Tensor,
+    h: int,
+    w: int,
+    area: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Hard coverage of pixel centres from the mesh's contour only (no gradient).
 
@@ -213,7 +231,7 @@ def _winding_coverage(
 
     Args:
         v: (B, V, 2) float64 finite pixel positions; faces: (F, 3); topo: its topology;
-        face_ok: (B, F) bool faces taking part.
+        face_ok: (B, F) bool faces taking part; area: optional (B, F) :func:`_face_areas`.
 
     Returns:
         (B, H, W) bool.
@@ -222,10 +240,8 @@ def _winding_coverage(
     n_faces = faces.shape[0]
     if n_faces == 0 or topo.edge_verts.shape[0] == 0:
         return torch.zeros(bsz, h, w, dtype=torch.bool, device=v.device)
-    tri = v.index_select(1, faces.reshape(-1)).reshape(bsz, n_faces, 3, 2)
-    e1 = tri[:, :, 1] - tri[:, :, 0]
-    e2 = tri[:, :, 2] - tri[:, :, 0]
-    area = _cross(e1[..., 0], e1[..., 1], e2[..., 0], e2[..., 1])
+    if area is None:
+        area = _face_areas(v, faces)
     # Per face: +1 if it counts in the positive-area layer, +2 ** 26 in the negative one. Both
     # winding numbers are then accumulated in one float64 buffer, exactly (|count| <= 3F < 2 ** 25).
     if 3 * n_faces >= 1 << 25:
@@ -268,6 +284,7 @@ def _outline_segments(
     topo: EdgeTopology,
     face_ok: torch.Tensor,
     radius: float,
+    area: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Pieces of contour edges lying on the silhouette outline (no gradient).
 
@@ -277,6 +294,10 @@ def _outline_segments(
         topo: edge topology.
         face_ok: (B, F) bool, faces that take part (finite and enabled).
         radius: band radius in pixels (segments are clipped to the image grown by it).
+        area: (B, F) signed face areas (:func:`_face_areas`). The side of an edge
+            ``a -> b`` (``edge_verts``) on which an adjacent face's third vertex lies is the
+            sign of that face's area times ``edge_dir`` (the face runs ``a -> b`` or
+            ``b -> a``), so the contour test needs no per-edge geometry.
 
     Returns:
         batch (S,), edge (S,) int64 and ta, tb (S,) float64: segment ``S`` is the part
@@ -290,22 +311,18 @@ def _outline_segments(
     empty_f = torch.zeros(0, dtype=torch.float64, device=v.device)
     if n_edges == 0:
         return empty_l, empty_l, empty_f, empty_f
-    pa = v.index_select(1, topo.edge_verts[:, 0])  # (B, E, 2)
-    d = v.index_select(1, topo.edge_verts[:, 1]) - pa
-    dx, dy = d[..., 0], d[..., 1]
     has2 = topo.opposite[:, 1] >= 0
-    opp = topo.opposite.clamp_min(0)
     fac = topo.edge_faces.clamp_min(0)
     sides = []
     for k in range(2):
-        pc = v.index_select(1, opp[:, k]) - pa
-        s = torch.sign(_cross(dx, dy, pc[..., 0], pc[..., 1]))
+        s = torch.sign(area.index_select(1, fac[:, k])) * topo.edge_dir[:, k].to(area.dtype)
         ok = face_ok.index_select(1, fac[:, k])
         if k == 1:
             ok = ok & has2
         sides.append(torch.where(ok, s, torch.zeros_like(s)))
     s1, s2 = sides
-    contour = (s1 * s2 >= 0) & ((s1 != 0) | (s2 != 0)) & ((dx != 0) | (dy != 0))
+    # (an edge of zero length has only faces of zero area next to it: s1 = s2 = 0)
+    contour = (s1 * s2 >= 0) & ((s1 != 0) | (s2 != 0))
     bi, ei = torch.nonzero(contour, as_tuple=True)
     if bi.numel() == 0:
         return empty_l, empty_l, empty_f, empty_f
@@ -496,9 +513,10 @@ def soft_silhouette(
     dev = verts_px.device
     with torch.no_grad():
         v, faces, face_ok, topo = _prepare(verts_px, faces, face_mask, topology)
-        cover = _winding_coverage(v, faces, topo, face_ok, h, w)
+        area = _face_areas(v, faces)
+        cover = _winding_coverage(v, faces, topo, face_ok, h, w, area)
         cover_flat = cover.reshape(-1)
-        seg_b, seg_e, seg_ta, seg_tb = _outline_segments(v, cover, topo, face_ok, radius)
+        seg_b, seg_e, seg_ta, seg_tb = _outline_segments(v, cover, topo, face_ok, radius, area)
         n_seg = seg_b.numel()
         ev = topo.edge_verts
         vflat = v.reshape(-1, 2)
