@@ -228,11 +228,17 @@ class ClassSettings:
         },
     )
     select_with_mask: bool = field(
-        default=False,
+        default=True,
         metadata={
             "help": "instances with a mask: the finished hypothesis or shape restart that is "
             "lowest counting its silhouette terms also goes through the silhouette stage, "
-            "beside the one lowest without them, and the lower full objective of the two wins"
+            "beside the one lowest without them, and the lower full objective of the two wins. "
+            "Quadrupeds (on since 2026-12-24; before, the keypoints and priors alone chose "
+            "between the best posture's hypotheses and the runner-up posture): the 12 "
+            "StanfordExtra dogs IoU 0.851 -> 0.862, held-out PCK@0.15 0.625 -> 0.653, the "
+            "sitting puppy n02093754_1845 sits (was lying, IoU 0.805 -> 0.900); realistic bench "
+            "(bench_quadruped_real.py --n 48) PA-MPVPE 1.58 -> 1.59% (seed 0), 1.83 -> 1.78% "
+            "(seed 1), postures unchanged (100%, 97.9%)"
         },
     )
     shape_hypothesis_axes: int = field(

@@ -22,7 +22,7 @@ Stages, for ``B`` independent instances fitted together:
    lower final weight and, batched beside the strong-weight problems in the pose+shape stage,
    competing copies at the final weight with the body pose restarted (``anneal_compete``);
    every later stage and choice charges the final weight. The lowest final objective wins.
-   With a mask (``ClassSettings.select_with_mask``: humans) the problem that is lowest counting its
+   With a mask (``ClassSettings.select_with_mask``) the problem that is lowest counting its
    silhouette terms goes on as well, and after stage 4 the lower full objective of the two.
 4. **Silhouette** — for instances with a mask: discrete tail/ear alternatives scored first
    (:mod:`fitting.parts`), then the same objective plus the negative soft IoU and the

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from bodymodels import BodyModel
-from fitting import BodyFitter
+from bodymodels import BodyModel, load_model
+from fitting import BodyFitter, FitConfig
 from fitting.camera import project_perspective
 from fitting.objective import gmof, keypoint_term
 from fitting.optim import BatchedAdam
@@ -384,3 +384,22 @@ def test_mimic_fitters_take_one_short_start_without_shape_restarts():
         own = fitter._class_cfg
         assert own.shape_hypothesis_axes == 0 and own.pose_iterations == cfg.mimic_iterations
         assert fitter.config.silhouette_iterations == 0 and fitter.config.select_iterations == 0
+
+
+def test_quadrupeds_finish_the_mask_best_problem_by_default():
+    """Quadrupeds fit their masks, so the final choice between the best posture's hypotheses
+    and the runner-up posture counts the silhouette terms too (select_with_mask, on for both
+    classes): a fit with it never ends at a higher full objective than one without."""
+    quad = BodyModel(load_model("builtin_quadruped"), torch.float64)
+    assert FitConfig().quadruped.select_with_mask and FitConfig().human.select_with_mask
+    syn = make_synthetic(quad, "stanford_extra24", 6, seed=5, masks=True)
+    res = []
+    for on in (False, True):
+        q = dataclasses.replace(FAST.quadruped, select_with_mask=on)
+        cfg = dataclasses.replace(FAST, quadruped=q)
+        fitter = BodyFitter(quad, cfg)
+        out = fitter.fit(syn.obs)
+        res.append(_full_objective(fitter, syn.obs, out, cfg.silhouette_resolution))
+    off, on = res
+    assert (on <= off + 1e-9).all()
+    assert (on < off - 1e-6).any()
