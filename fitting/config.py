@@ -163,7 +163,9 @@ class ClassSettings:
             "ears hang instead of splaying; postures change on 3 dogs); generator dogs "
             "(bench_quadruped_real.py --shapes generator --families dog --ear-jitter-deg 10 "
             "--holdout, 48) ear direction error 35.0 deg at 0, 44.2 / 44.1 / 44.4 deg at "
-            "1e-3 / 1e-2 / 3e-2 (semi carriages pulled to drop)"
+            "1e-3 / 1e-2 / 3e-2 (semi carriages pulled to drop). With select_with_mask (the "
+            "default since): the 12 dogs 0.764 / 0.848 at 1e-2, 0.792 / 0.855 at 3e-2, but the "
+            "dog lying on a desk (n02093754_1148) then stands with its legs through it"
         },
     )
     learned_pose_prior: float | None = field(
