@@ -7,6 +7,8 @@ Modules:
 - :mod:`priors.flow` — :class:`FlowPosePrior` (a normalizing flow over axis-angle, exact NLL);
   :mod:`priors.flow_train` trains it;
 - :mod:`priors.build_mocap` — pose priors (mixture or flow) from retargeted motion capture;
+- :mod:`priors.ear_carriage` — a census-weighted erect / drop / semi mixture over the ears'
+  directions in the head frame (opt-in in the fitter);
 - :mod:`priors.joint_limits` — squared-hinge joint-limit penalties (SMAL and SMPL tables);
   :mod:`priors.anatomical_limits` / :mod:`priors.anatomy` — the quadrupeds' default: canine
   goniometry on joint-coordinate angles of the SMAL-35 tree;
