@@ -174,19 +174,22 @@ class BodyFitter(FitterStages):
         self.model = model
         self.config = config or FitConfig()
         self._class_cfg = self.config.class_settings(model.body_class)
+        ears = ear_carriage_prior_for_model(  # in the model's dtype; None without ears
+            model, tuple(getattr(shape_prior, "class_names", ()) or ())
+        )
+        if ear_prior == "default":
+            ear_prior = ears if self._class_cfg.ear_carriage > 0 else None
         self.priors = FitPriors(
             model,
             shape_prior,
             joint_limits,
             pose_prior,
             self._class_cfg.learned_pose_robust,
-            ear_prior if ear_prior != "default" else self._default_ear_prior(model, shape_prior),
+            ear_prior,
         )
         #: the ear model that names each fit's carriage (``FitQuality.ear_carriage``), whether
         #: or not its prior is charged
-        self._ear_record = self.priors.ear_prior or ear_carriage_prior_for_model(
-            model, tuple(getattr(shape_prior, "class_names", ()) or ())
-        )
+        self._ear_record = self.priors.ear_prior or ears
         self.dtype = model.v_template.dtype
         self._parts = part_moves(model)
         self._pose_weight = self._class_cfg.pose_prior
@@ -218,12 +221,6 @@ class BodyFitter(FitterStages):
         ``ClassSettings.learned_pose_prior_final``, unset: :attr:`learned_pose_weight`."""
         w = self._class_cfg.learned_pose_prior_final
         return self.learned_pose_weight if w is None else w
-
-    def _default_ear_prior(self, model: BodyModel, shape_prior):
-        if self._class_cfg.ear_carriage <= 0:
-            return None
-        names = tuple(getattr(shape_prior, "class_names", ()) or ())
-        return ear_carriage_prior_for_model(model, names)
 
     @property
     def _annealing(self) -> bool:
@@ -749,7 +746,7 @@ class BodyFitter(FitterStages):
         carriages = None
         if self._ear_record is not None:
             ear_rot = st.rotations()[:, list(self._ear_record.ear_joints)]
-            carriages = self._ear_record.to(dtype=ear_rot.dtype).classify(st.betas, ear_rot)
+            carriages = self._ear_record.classify(st.betas, ear_rot)
         for k, i in enumerate(vidx.tolist()):
             params0.betas[i] = fitted.betas[k]
             params0.pose[i] = fitted.pose[k]

@@ -76,16 +76,25 @@ class FitPriors:
             self._use_ear_prior(ear_prior)
 
     def _use_ear_prior(self, prior) -> None:
-        """Take ``prior`` (in this model's dtype); its ear joints leave the L2 prior."""
+        """Take ``prior`` (a copy in this model's dtype if it is in another; the caller's stays
+        as it was); its ear joints leave the L2 prior."""
         nj = self.model.num_joints
         if max(prior.ear_joints) >= nj or 0 in prior.ear_joints:
             raise ValueError(f"ear prior joints {prior.ear_joints} do not fit a {nj}-joint model")
-        self.ear_prior = prior.to(dtype=self.dtype, device=self.model.v_template.device)
+        if prior.rest_template.dtype != self.dtype:
+            prior = copy.deepcopy(prior).to(dtype=self.dtype)
+        self.ear_prior = prior
+        self._leave_l2(prior.ear_joints)
+
+    def _leave_l2(self, joints) -> None:
+        """Take the model joints ``joints`` (indices with the root at 0) out of the L2 prior."""
         keep = self.l2_joints
         if keep is None:
-            keep = torch.ones(nj - 1, dtype=self.dtype, device=self.model.v_template.device)
+            keep = torch.ones(
+                self.model.num_joints - 1, dtype=self.dtype, device=self.model.v_template.device
+            )
         keep = keep.clone()
-        keep[torch.as_tensor(prior.ear_joints) - 1] = 0.0
+        keep[torch.as_tensor(joints) - 1] = 0.0
         self.l2_joints = keep
 
     def ear_energy(
@@ -130,9 +139,7 @@ class FitPriors:
             prior = copy.deepcopy(prior).to(dtype=self.dtype)
         self.pose_prior = prior
         self._pose_nll_floor = self.pose_prior.nll_floor()
-        keep = torch.ones(nj - 1, dtype=self.dtype, device=self.model.v_template.device)
-        keep[torch.as_tensor(prior.joints) - 1] = 0.0
-        self.l2_joints = keep
+        self._leave_l2(prior.joints)
 
     def pose_terms(self, body_aa: torch.Tensor) -> dict[str, torch.Tensor]:
         """Pose prior terms of (B,J-1,3) local axis-angle (radians): ``pose``, the squared

@@ -334,9 +334,8 @@ def ear_carriage_prior_for_model(
         log.info("%s: no ear-carriage prior (its ear or nose keypoints are undefined)", model.name)
         return None
     ears = (names.index("lear"), names.index("rear"))
-    jw, vw = model._kp_buffers(EAR_LAYOUT)
-    jw = jw.detach().double()[list(kps)]  # (5,J)
-    vw = vw.detach().double()[list(kps)]  # (5,V)
+    jw, vw = (torch.as_tensor(np.asarray(a), dtype=torch.float64)[list(kps)]
+              for a in model.data.keypoint_regressors[EAR_LAYOUT])  # (5,J), (5,V)  # fmt: skip
     v_t, v_d = model.v_template.detach().double(), model.shapedirs.detach().double()
     j_t, j_d = model.j_template.detach().double(), model.j_shapedirs.detach().double()
     kp_t = jw @ j_t + vw @ v_t  # (5,3)
