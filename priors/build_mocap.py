@@ -41,6 +41,7 @@ from bodymodels.skeletons import SMPL_JOINT_NAMES
 from priors.build_pose import resolve_joints
 from priors.config import FlowTrainConfig, MocapPriorConfig
 from priors.estimate import fit_gmm, floor_eigenvalues, gmm_logpdf
+from priors.exemplars import mirror_poses
 from priors.flow import FLOW_DENSITY
 from priors.flow_train import train_flow
 from priors.io import BODY_FRAME, JOINT_FRAMES_KEY, PriorRecord
@@ -205,21 +206,23 @@ def fit_mocap_prior(
     joints = body_joints(cfg.joints, ds.joint_names, ds.poses[fit_rows])
 
     def variables(rows: np.ndarray) -> np.ndarray:
-        return ds.poses[rows][:, joints].reshape(len(rows), -1)
+        poses = ds.poses[rows]
+        if cfg.mirror:
+            poses = np.concatenate([poses, mirror_poses(poses, tuple(ds.joint_names))])
+        return poses[:, joints].reshape(len(poses), -1)
 
     names = ds.joint_names
     report: dict = {"kind": kind, "joints": [names[j] for j in joints],
                     "train_clips": int(len(np.unique(ds.clip[ds.frames("train")])))}  # fmt: skip
     if kind == "gmm":
-        rows = fit_rows
-        x = variables(rows)
+        x, x_val = variables(fit_rows), variables(val_rows)
         gmm = fit_gmm(x, cfg.n_components, cfg.eig_floor, cfg.gmm_max_iter, seed=cfg.seed,
                       name=f"{ds.path} train poses")  # fmt: skip
         means, covs, weights = gmm.means[None], gmm.covs[None], gmm.weights[None]
         flow, density = {}, "gaussian_mixture"
-        val_ll = (gmm_logpdf(variables(val_rows), gmm.weights, gmm.means, gmm.covs).mean()
-                  if len(val_rows) else float("nan"))  # fmt: skip
-        report |= {"frames": len(rows), "val_frames": len(val_rows),
+        val_ll = (gmm_logpdf(x_val, gmm.weights, gmm.means, gmm.covs).mean()
+                  if len(x_val) else float("nan"))  # fmt: skip
+        report |= {"frames": len(x), "val_frames": len(x_val),
                    "train_ll": gmm.log_likelihood, "val_ll": float(val_ll), "em_iter": gmm.n_iter,
                    "converged": gmm.converged}  # fmt: skip
         built = {"n_components": cfg.n_components, "eig_floor": cfg.eig_floor}
@@ -227,12 +230,12 @@ def fit_mocap_prior(
         if len(val_rows) == 0:
             raise ValueError(f"{ds.path}: the flow needs validation clips (val_clips > 0 and "
                              "at least 2 training clips)")  # fmt: skip
-        x = variables(fit_rows)
-        flow, rep = train_flow(x, variables(val_rows), fcfg)
+        x, x_val = variables(fit_rows), variables(val_rows)
+        flow, rep = train_flow(x, x_val, fcfg)
         cov, _ = floor_eigenvalues(np.cov(x.T, bias=True), cfg.eig_floor)
         means, covs, weights = x.mean(0)[None, None], cov[None, None], np.ones((1, 1))
         density = FLOW_DENSITY
-        report |= {"frames": len(fit_rows), "val_frames": len(val_rows), **asdict(rep)}
+        report |= {"frames": len(x), "val_frames": len(x_val), **asdict(rep)}
         built = {"flow": asdict(fcfg)}
     provenance = json.dumps({
         "builder": "priors.build_mocap.fit_mocap_prior", "kind": kind,

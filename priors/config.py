@@ -184,3 +184,8 @@ class MocapPriorConfig:
 
     seed: int = 0
     """Seed of the EM initialisation and of the validation clips."""
+
+    mirror: bool = False
+    """Also fit (and validate on) the left-right mirror images of the frames
+    (:func:`priors.exemplars.mirror_poses`): a turn to the left, a left-footed kick or a
+    left-handed throw is as likely as the right-handed one a clip recorded."""

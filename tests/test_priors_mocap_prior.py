@@ -87,6 +87,30 @@ def test_heldout_clips_score_better_than_random_poses(tmp_path, kind):
     assert report["frames"] == len(training_rows(ds.clip, ds.split, MocapPriorConfig())[0])
 
 
+def test_mirror_option_fits_a_left_right_symmetric_prior(tmp_path):
+    from priors.exemplars import mirror_poses
+
+    path = _dataset(tmp_path / "d.npz")
+    ds = read_mocap_dataset(path)
+    names = tuple(ds.joint_names)
+    pose = ds.poses[ds.frames("heldout")][:20].astype(np.float64)
+    scores = {}
+    for mirror in (False, True):
+        cfg = MocapPriorConfig(n_components=1, mirror=mirror)
+        rec, report = fit_mocap_prior(path, "gmm", cfg)
+        assert report["frames"] == len(training_rows(ds.clip, ds.split, cfg)[0]) * (1 + mirror)
+        save_prior(tmp_path / f"p{mirror}.npz", rec)
+        prior = load_pose_prior(tmp_path / f"p{mirror}.npz")
+        scores[mirror] = (
+            heldout_scores(prior, pose),
+            heldout_scores(prior, mirror_poses(pose, names)),
+        )
+    # one Gaussian over the frames and their mirror images: a pose and its mirror image score
+    # the same; without them the recorded motion's handedness shows
+    np.testing.assert_allclose(scores[True][0], scores[True][1], rtol=1e-4, atol=1e-3)
+    assert np.abs(scores[False][0] - scores[False][1]).max() > 1.0
+
+
 def test_cli_builds_a_loadable_prior(tmp_path):
     path = _dataset(tmp_path / "d.npz", clips=8)
     out = tmp_path / "prior.npz"
