@@ -2,7 +2,7 @@
 
 Usage:
     python bench/bench_human_pose_prior.py DATASET.npz --priors gmm=G.npz,flow=F.npz \
-        [--fit --split val|heldout --n 60 --weights 1e-3 --layouts coco17,limbs12]
+        [--fit --split val|heldout --n 60 --weights 1e-3 --layouts coco17,limbs12 --set K=V]
 
 ``DATASET.npz`` is a retargeted dataset (``scripts/build_priors.py human-mocap``: ``poses``,
 ``clip``, ``split``, ``source_points``, ``limb_joints``, ``model_name``).
@@ -31,7 +31,11 @@ import time
 
 import numpy as np
 import torch
-from timing import append_results, run_header  # bench/timing.py (on sys.path when run)
+from timing import (  # bench/timing.py (on sys.path when run)
+    append_results,
+    apply_overrides,
+    run_header,
+)
 
 from bodymodels import BodyModel, load_model
 from fitting import BodyFitter, FitConfig
@@ -116,6 +120,7 @@ def fits(ds, model, priors: dict, args, lines: list[str]) -> None:
                 cfg.human.learned_pose_prior_final = f
                 cfg.human.final_iterations = args.final_iterations
                 cfg.human.anneal_compete = not args.no_compete
+                apply_overrides(cfg, args.set)
                 fitter = BodyFitter(model, cfg, shape, limits, prior)
                 t0 = time.perf_counter()
                 out = fitter.fit(obs)
@@ -127,7 +132,8 @@ def fits(ds, model, priors: dict, args, lines: list[str]) -> None:
                 lines.append(
                     f"  {layout_name} prior={name} weight={w:g} robust={r:g} final="
                     f"{'same' if f is None else f'{f:g}'} x{args.final_iterations}"
-                    f"{' alone' if args.no_compete else ''}: PA-MPJPE mean "
+                    f"{' alone' if args.no_compete else ''}"
+                    f"{' set=' + ','.join(args.set) if args.set else ''}: PA-MPJPE mean "
                     f"{err.mean():.1f} median {err.median():.1f} mm; flips "
                     f"{flips.mean() * 100:.1f}%; kp err {kp:.2f} px; {dt / n:.3f} s/pose"
                 )
@@ -166,6 +172,9 @@ def main() -> None:
         help="annealed fits without the competing final-weight problems (anneal_compete off)",
     )
     ap.add_argument("--layouts", default="coco17,limbs12")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="FitConfig setting applied to every fit after the grid's, repeatable "
+                         "(e.g. weights.shape_prior=3e-4)")  # fmt: skip
     ap.add_argument("--human-model", default="builtin_human")
     args = ap.parse_args()
     torch.set_num_threads(1)

@@ -151,6 +151,13 @@ class ClassSettings:
             "abducted 15-23 deg); at 1.0 by at most 3.4 deg (bench/bench_joint_limits.py)"
         },
     )
+    shape_prior: float | None = field(
+        default=None,
+        metadata={
+            "help": "shape-prior weight (squared Mahalanobis) for this class; unset: "
+            "--fit-weights-shape-prior"
+        },
+    )
     ear_carriage: float = field(
         default=0.0,
         metadata={
@@ -322,6 +329,7 @@ def _human_settings() -> ClassSettings:
         keep_hypotheses=1,
         pose_iterations=80,
         pose_prior=1e-2,
+        shape_prior=2e-4,
         learned_pose_prior=1e-3,
         learned_pose_prior_final=3e-4,
         learned_pose_robust=30.0,
@@ -359,7 +367,18 @@ class FitConfig:
     human: ClassSettings = field(
         default_factory=_human_settings,
         metadata={
-            "help": "humans: 40 rigid iterations (the torso fixes the orientation; 10 raised "
+            "help": "humans: shape prior 2e-4 (1e-3 before: with it the shape stays near the "
+            "mean and the trunk leans in depth to match a body's 2D proportions; held-out mocap "
+            "bench, truth shapes fitted per clip, limbs regressed onto the mocap skeleton, "
+            "seed 0 / seed 1: COCO-17 47.8 / 51.9 -> 45.1 / 48.7 mm, BODY-25 44.1 / 49.8 -> "
+            "42.2 / 47.5, 12 limb joints 44.7 / 52.6 -> 44.5 / 51.0, keypoints of the mocap "
+            "skeleton itself 63.7 / 68.6 -> 60.4 / 62.7 mm with trunk tilt over 15 deg 12 / 15 "
+            "-> 5 / 10%; real COCO 2.70 -> 2.38 px, MPII 4.47 -> 4.29 px; on mean-shape "
+            "validation clips 55.3 -> 55.5 mm (COCO-17), 58.7 -> 59.1 mm (limbs); 3e-4 in "
+            "between, 1e-4 as good on the bench but "
+            "4 of 17 real people's shapes then lie beyond the population's 99th percentile "
+            "(squared Mahalanobis > 32 over 16 betas; at 2e-4 all below 28)); "
+            "40 rigid iterations (the torso fixes the orientation; 10 raised "
             "flips 1 -> 3%); 1 hypothesis finished (their keypoints leave depth ambiguities the "
             "objective cannot rank: 2 raised flips 2 -> 3%); 4 exemplar starts (real poses matched "
             "to the keypoints; held-out mocap bench, 60 poses, PA-MPJPE COCO-17 90.0 -> 64.4 mm, "

@@ -195,6 +195,8 @@ class BodyFitter(FitterStages):
         self._pose_weight = self._class_cfg.pose_prior
         lw = self._class_cfg.joint_limits
         self._limit_weight = self.config.weights.joint_limits if lw is None else lw
+        sw = self._class_cfg.shape_prior
+        self._shape_weight = self.config.weights.shape_prior if sw is None else sw
         self.postures = list(default_postures(model) if postures is None else postures)
         self._flip_bones = tuple(self._class_cfg.limb_flips)
         self._limb_chains = limb_chains(model, self._flip_bones)
@@ -277,7 +279,7 @@ class BodyFitter(FitterStages):
             terms["limits"] = pr.limit_energy(st.body_aa, rot[:, 1:])
             total = (
                 total
-                + w.shape_prior * terms["shape"]
+                + self._shape_weight * terms["shape"]
                 + self._pose_weight * terms["pose"]
                 + self._limit_weight * terms["limits"]
             )
