@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from bodymodels import BodyModel
-from fitting import BodyFitter
+from fitting import BodyFitter, FitConfig
 from fitting.state import FitState
 from fitting.synthetic import make_synthetic
 from priors import GaussianPosePrior
@@ -104,15 +104,15 @@ def test_stages_take_the_strong_weight_then_the_final_one(tiny, prior, compete):
     assert len(calls) == 5
 
 
-def test_energy_charges_the_learned_prior_at_the_task_weight(tiny, prior):
-    fitter = BodyFitter(tiny, _config(FINAL), pose_prior=prior)
-    n, nj = 4, tiny.num_joints
+def _state_and_targets(tiny, n: int = 4):
+    """A batch of ``n`` posed problems (random body pose, non-zero shape) and their targets."""
+    nj = tiny.num_joints
     body = torch.as_tensor(np.random.default_rng(1).normal(size=(n, nj - 1, 3)) * 0.3)
     st = FitState.pack(
         torch.eye(3, dtype=torch.float64).expand(n, 3, 3),
         torch.zeros(n, 3, dtype=torch.float64),
         body,
-        torch.zeros(n, tiny.num_betas, dtype=torch.float64),
+        torch.full((n, tiny.num_betas), 0.5, dtype=torch.float64),
         torch.zeros(n, 2, dtype=torch.float64),
         torch.full((n, 1), math.log(3.0), dtype=torch.float64),
         torch.full((n,), math.log(500.0), dtype=torch.float64),
@@ -127,6 +127,27 @@ def test_energy_charges_the_learned_prior_at_the_task_weight(tiny, prior):
         "class_index": None,
         "class_probs": None,
     }
+    return st, tg
+
+
+def test_shape_prior_weight_per_class(tiny):
+    cfg = _config(FINAL)
+    st, tg = _state_and_targets(tiny)
+    ones = torch.ones_like(tg["confidence"])
+    cfg.human = dataclasses.replace(cfg.human, shape_prior=None)
+    e_global, terms = BodyFitter(tiny, cfg)._energy(st, tg, ones, priors=True)
+    cfg.human = dataclasses.replace(cfg.human, shape_prior=0.25)
+    e_class, _ = BodyFitter(tiny, cfg)._energy(st, tg, ones, priors=True)
+    assert (terms["shape"] > 0).all()
+    expected = (0.25 - cfg.weights.shape_prior) * terms["shape"]
+    torch.testing.assert_close(e_class - e_global, expected, rtol=1e-9, atol=1e-12)
+    shipped = FitConfig()  # humans 2e-4; quadrupeds take the global weight
+    assert shipped.human.shape_prior == 2e-4 and shipped.quadruped.shape_prior is None
+
+
+def test_energy_charges_the_learned_prior_at_the_task_weight(tiny, prior):
+    fitter = BodyFitter(tiny, _config(FINAL), pose_prior=prior)
+    st, tg = _state_and_targets(tiny)
     ones = torch.ones_like(tg["confidence"])
     e_default, terms = fitter._energy(st, tg, ones, priors=True)
     e_final, _ = fitter._energy(st, {**tg, "learned_pose_weight": FINAL}, ones, priors=True)
