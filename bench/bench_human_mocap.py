@@ -10,7 +10,7 @@ and every BVH clip, a second source), half from each source, spread round-robin 
 clips. Each is retargeted onto the human model (``priors.mocap``: bone directions at the mean
 shape), and the truth body is that pose with the shape of its clip fitted to the mocap's limb
 joints (``priors.mocap.shape_fit``; ``--truth-shape mean`` keeps the mean shape); a camera
-looks at it from a uniform yaw, 0-25 degrees down, 3-8 m away, f =
+looks at it from a uniform yaw, 0-25 degrees down (``--tilt-deg``), 3-8 m away, f =
 1.5·max(H, W) on a 1000x1000 image (:mod:`fitting.mocap_views`); keypoints get 2 px noise;
 no masks. Inputs: COCO-17, the 12 limb joints (``h36m17`` keypoints of hips, knees, ankles,
 shoulders, elbows, wrists; the others unlabelled) and BODY-25, all projected from the truth
@@ -176,6 +176,8 @@ def main() -> None:
     ap.add_argument("--layouts", default=",".join(INPUTS), help="inputs to fit (comma list)")
     ap.add_argument("--human-model", default="builtin_human", help="human model spec or file")
     ap.add_argument("--human-pose-prior", default=None, help="pose prior file for the fitter")
+    ap.add_argument("--tilt-deg", default="0,25",
+                    help="downward tilt range of the cameras, degrees (LO,HI)")  # fmt: skip
     ap.add_argument(
         "--truth-shape",
         choices=("fitted", "mean"),
@@ -237,7 +239,8 @@ def main() -> None:
             truth_v = model(betas.float(), pose.float()).vertices.double()
         floor_reg = pa_mpjpe(_regress(reg_w, truth_v), mocap) * 1000
     gen = torch.Generator().manual_seed(10_000 + args.seed)
-    rot, dist = look_down_cameras(n, gen)
+    tilt = tuple(float(t) for t in args.tilt_deg.split(","))
+    rot, dist = look_down_cameras(n, gen, tilt)
     mocap_cam = torch.einsum("bij,bkj->bki", rot, mocap)
     shape, limits, pose_prior = model_priors(model, None, args.human_pose_prior)
     cfg = apply_overrides(dataclasses.replace(FitConfig(), silhouette_iterations=0), args.set)
@@ -247,7 +250,8 @@ def main() -> None:
             f"bench_human_mocap n={n} seed={args.seed} model={model.name} "
             f"pose_prior={args.human_pose_prior or 'default'} set={','.join(args.set) or '-'} "
             f"image={IMAGE_SIZE[1]}x"
-            f"{IMAGE_SIZE[0]} noise={NOISE_PX}px yaw=uniform tilt=0-25deg dist=3-8m f=1.5max(H,W)"
+            f"{IMAGE_SIZE[0]} noise={NOISE_PX}px yaw=uniform tilt={tilt[0]:g}-{tilt[1]:g}deg "
+            "dist=3-8m f=1.5max(H,W)"
         ),
         f"poses: {n} held-out frames ({int((kind == 'positions').sum())} positions-npz, "
         f"{int((kind == 'bvh').sum())} BVH) from {len(ds['clip_names'])} clips; retargeting "

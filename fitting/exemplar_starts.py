@@ -36,8 +36,14 @@ __all__ = [
 
 #: headings searched, evenly over 360° (15° apart)
 YAW_STEPS = 24
-#: downward tilts of the optical axis searched, degrees (eye level to a raised camera)
-TILTS_DEG = (0.0, 15.0)
+#: downward tilts of the optical axis searched, degrees (eye level to a raised camera). 40°
+#: was added to (0°, 15°) for photographs taken from above: on the real COCO people the 2D
+#: error fell 2.38 -> 1.82 px (a crouching baseball catcher seen from behind 10.5 -> 6.5 px, a
+#: man on a low stool 4.8 -> 2.2 px), MPII unchanged; on the held-out mocap bench neutral
+#: (COCO-17 / limbs regressed, seed 0: 45.1 / 44.5 -> 44.8 / 43.0 mm, seed 1: 48.7 / 51.0 ->
+#: 49.1 / 52.6 mm; cameras 0-45° down: 42.7 / 45.2 -> 42.8 / 44.4 mm). A 10° grid up to 40°
+#: did the same on COCO but worse on the bench's seed 1 (limbs 53.3 mm).
+TILTS_DEG = (0.0, 15.0, 40.0)
 #: smallest heading difference between two starts, degrees (the front/back and side
 #: ambiguities are far apart in heading; neighbouring headings refine alike)
 MIN_HEADING_SEPARATION_DEG = 30.0
