@@ -10,7 +10,7 @@ apart: the depth order of each limb and the facing come from a whole real pose t
 like the image, instead of from the rest pose.
 
 The search is a few batched tensor products: exemplars × viewpoints × keypoints per image
-(2000 × 48 × 17 ≈ 1.6 M points, a few milliseconds an image).
+(2000 × 72 × 17 ≈ 2.4 M points, a few milliseconds an image).
 """
 
 from __future__ import annotations
