@@ -178,13 +178,17 @@ def _view(human, root_world, body, yaw, tilt, dist=5.0, f=1500.0):
     return px, cam @ root_world
 
 
-@pytest.mark.parametrize("k", [11, 600, 1500])
-def test_search_recovers_a_known_pose_and_heading_from_its_own_view(human, shipped, k):
+@pytest.mark.parametrize(
+    ("k", "tilt_deg"), [(11, 10.0), (600, 10.0), (1500, 10.0), (600, 42.0), (1500, 38.0)]
+)
+def test_search_recovers_a_known_pose_and_heading_from_its_own_view(human, shipped, k, tilt_deg):
+    """Eye level to a raised camera: (k, tilt) pairs near 40 degrees down need the raised
+    tilt of the grid (TILTS_DEG)."""
     search = ExemplarSearch(human, shipped)
     root = axis_angle_to_matrix(torch.as_tensor(shipped.root[k]))
     body = torch.as_tensor(shipped.body[k])
     yaw = 2 * math.pi * 5 / YAW_STEPS + 0.05  # between grid headings
-    px, root_cam = _view(human, root, body, yaw, math.radians(10.0), dist=8.0)
+    px, root_cam = _view(human, root, body, yaw, math.radians(tilt_deg), dist=8.0)
     conf = torch.ones(1, px.shape[1], dtype=torch.float64)
     roots, bodies, score = search.starts("coco17", px, conf, 4)
     assert roots.shape == (1, 4, 3, 3) and bodies.shape == (1, 4, human.num_joints - 1, 3)
@@ -197,6 +201,8 @@ def test_search_recovers_a_known_pose_and_heading_from_its_own_view(human, shipp
     j_start = human(pose=torch.cat([torch.zeros(1, 3), bodies[0, 0]]).double()[None],
                     vertex_ids=NONE)  # fmt: skip
     assert float(pa_mpjpe(j_start.joints, j_true.joints)) < 0.03
+    if tilt_deg > 15.0:  # seen steeply from above, the axes' x-z parts no longer give heading
+        return
     # the other starts face other ways (their cameras 30 degrees of heading apart or more; the
     # bodies' forward axes differ by a little more or less, with each exemplar's own lean)
     fwd = roots[0, :, :, 2].double()
