@@ -54,7 +54,7 @@ class ExemplarConfig:
         default=2000,
         metadata={
             "help": "exemplars kept (the held-out mocap bench: 2000 and 4000 the same; the "
-            "search costs count x 48 viewpoints x keypoints per image)"
+            "search costs count x 72 viewpoints x keypoints per image)"
         },
     )
     seed: int = field(default=0, metadata={"help": "first pick of the farthest-point sampling"})
