@@ -155,14 +155,14 @@ def _plausibility(model, limits, pose: torch.Tensor) -> dict[str, np.ndarray]:
 
 def _ear_scores(ears, fit: BodyParams, truth: BodyParams) -> dict[str, list]:
     """Per case: the angle (deg) between fitted and true ear directions in the head frame,
-    mean of both ears, and the nearest carriage of the fit and of the truth."""
+    mean of both ears, and the nearest carriage of the fit and of the truth (``ears``: the
+    model's float64 ear-carriage prior)."""
     dirs, names = [], []
-    for p in (fit, truth):
-        b = p.betas.double()
-        rot = axis_angle_to_matrix(p.pose[:, list(ears.ear_joints)].double())
-        prior = ears.double()
-        dirs.append(prior.directions(b, rot))
-        names.append(prior.classify(b, rot))
+    with torch.no_grad():
+        for p in (fit, truth):
+            rot = axis_angle_to_matrix(p.pose[:, list(ears.ear_joints)].double())
+            dirs.append(ears.directions(p.betas.double(), rot))
+            names.append(ears.nearest_carriage(dirs[-1]))
     cos = (dirs[0] * dirs[1]).sum(-1).clamp(-1.0, 1.0)
     deg = torch.rad2deg(torch.acos(cos)).mean(-1)
     return {"ear_deg": deg.tolist(), "ear_carriage": names[0], "true_carriage": names[1]}
@@ -195,6 +195,7 @@ def run_setting(
     res = {k: [] for k in ("pa", "flip", "posture", "truth_posture", "bend", "twist", "limit")}
     res.update(ear_deg=[], ear_carriage=[], true_carriage=[])
     ears = ear_carriage_prior_for_model(model)
+    ears = None if ears is None else ears.double()  # scored in float64, converted once
     res["held"] = {name: [] for name in HELD_OUT}
     held = torch.as_tensor(resolve_holdout(HELD_OUT, LAYOUT))
     t_total, n = 0.0, len(cases["family"])

@@ -304,8 +304,12 @@ class EarCarriagePrior(torch.nn.Module):
     def classify(self, betas: torch.Tensor, ear_rotations: torch.Tensor) -> list[str]:
         """The carriage both ears are closest to (largest summed ``kappa mu . d``), per row."""
         with torch.no_grad():
-            h = self.directions(betas, ear_rotations)
-            score = (self.kappa * (h @ self.mu.T)).sum(1)  # (B,K)
+            return self.nearest_carriage(self.directions(betas, ear_rotations))
+
+    def nearest_carriage(self, directions: torch.Tensor) -> list[str]:
+        """:meth:`classify` of head-frame directions (B,2,3) already computed
+        (:meth:`directions`)."""
+        score = (self.kappa * (directions @ self.mu.T)).sum(1)  # (B,K)
         return [self.carriage_names[int(k)] for k in score.argmax(-1)]
 
 
