@@ -159,20 +159,24 @@ class ClassSettings:
         },
     )
     ear_carriage: float = field(
-        default=0.0,
+        default=5e-3,
         metadata={
             "help": "weight of the ear-carriage prior (twice its NLL: a mixture of erect, drop "
-            "and semi carriages weighted by the breeds' census, priors/ear_carriage.py) charged "
-            "on the ears instead of the L2 pose prior, on models with ears; 0 (default): off. "
-            "Measured, not adopted: 12 StanfordExtra dogs (ear tips, tail end, chin held out) "
-            "held-out PCK@0.15 / IoU 0.625 / 0.851 at 0, 0.597 / 0.839 at 1e-3, 0.653 / 0.834 "
-            "at 5e-3, 0.708 / 0.838 at 1e-2, 0.736 / 0.849 at 3e-2 (drop-eared breeds: their "
-            "ears hang instead of splaying; postures change on 3 dogs); generator dogs "
-            "(bench_quadruped_real.py --shapes generator --families dog --ear-jitter-deg 10 "
-            "--holdout, 48) ear direction error 35.0 deg at 0, 44.2 / 44.1 / 44.4 deg at "
-            "1e-3 / 1e-2 / 3e-2 (semi carriages pulled to drop). With select_with_mask (the "
-            "default since): the 12 dogs 0.764 / 0.848 at 1e-2, 0.792 / 0.855 at 3e-2, but the "
-            "dog lying on a desk (n02093754_1148) then stands with its legs through it"
+            "and semi carriages weighted by the breeds' census, priors/ear_carriage.py), "
+            "charged on the ears instead of the L2 pose prior in the silhouette stages (the "
+            "keypoint stages, which choose the posture, keep the L2 prior on them), on models "
+            "with ears; 0: off. 5e-3: near a carriage the energy is ~weight x kappa (6) x the "
+            "squared angle, the stiffness of the L2 pose prior (3e-2) it replaces there. "
+            "Measured on 12 StanfordExtra dogs (ear tips, tail end, chin held out), held-out "
+            "PCK@0.15 / IoU: off 0.653 / 0.862; 5e-3 0.736 / 0.858 (1e-2 0.729 / 0.858, 3e-2 "
+            "0.729 / 0.857), every posture as off. Charged in every stage instead: 5e-3 "
+            "0.736 / 0.851, 3e-2 0.792 / 0.855, but freeing the ears in the keypoint stages "
+            "moved the posture of the dog lying on a desk (n02093754_1148) to standing. "
+            "Generator dogs (bench_quadruped_real.py --shapes generator --families dog "
+            "--ear-jitter-deg 10 --holdout, 48, seed 0), off / 5e-3: ear direction error "
+            "35.0 / 43.3 deg, held-out PCK 0.740 / 0.708 (their fitted shapes already carry "
+            "the truth's ears; their semi carriages, 15 of 48 against 9% of the breeds, are "
+            "pulled to drop; erect ones are missed either way)"
         },
     )
     learned_pose_prior: float | None = field(
@@ -340,6 +344,7 @@ def _human_settings() -> ClassSettings:
         use_masks=False,
         exemplar_starts=4,
         final_iterations=25,
+        ear_carriage=0.0,
     )
 
 

@@ -26,7 +26,9 @@ Stages, for ``B`` independent instances fitted together:
    silhouette terms goes on as well, and after stage 4 the lower full objective of the two.
 4. **Silhouette** — for instances with a mask: discrete tail/ear alternatives scored first
    (:mod:`fitting.parts`), then the same objective plus the negative soft IoU and the
-   mask-outline distance (:func:`fitting.silhouette.outline_term`).
+   mask-outline distance (:func:`fitting.silhouette.outline_term`), with the ear-carriage
+   mixture (``ClassSettings.ear_carriage``) on the ears instead of the L2 prior: the ears'
+   outline is the evidence on their carriage, and the posture is chosen before it.
 5. **Sequence** — only for observations with ``sequence_ids``: the frames of each sequence
    take its mean shape (then fixed) and are refined together with the temporal term (squared
    acceleration of the 3D joints) added to their own objectives.
@@ -152,12 +154,15 @@ class BodyFitter(FitterStages):
         exemplars: human motion-capture exemplar starts (:mod:`fitting.exemplar_starts`);
             None: the shipped default.
         ear_prior: a ``priors.ear_carriage.EarCarriagePrior`` of ``model`` charged instead of
-            the L2 pose prior on the ears, None for none, or ``"default"``: the model's own
+            the L2 pose prior on the ears in the stages that fit the silhouette (the keypoint
+            stages, which choose the posture, keep the L2 prior on them), None for none, or
+            ``"default"``: the model's own
             (:func:`priors.ear_carriage.ear_carriage_prior_for_model`, weights of
-            ``shape_prior``'s families) when ``ClassSettings.ear_carriage`` > 0 (off by
-            default) and the model has ears. Weighted by ``ClassSettings.ear_carriage``. The
-            nearest carriage of every fit of a model with ears is recorded in
-            ``FitQuality.ear_carriage`` either way.
+            ``shape_prior``'s families) when ``ClassSettings.ear_carriage`` > 0 (the
+            quadruped default) and the model has ears. Weighted by
+            ``ClassSettings.ear_carriage``. Its energy (``FitQuality.ear_energy``) and the
+            nearest carriage of every fit of a model with ears (``FitQuality.ear_carriage``)
+            are recorded, with or without a mask.
     """
 
     def __init__(
@@ -283,8 +288,10 @@ class BodyFitter(FitterStages):
                 + self._pose_weight * terms["pose"]
                 + self._limit_weight * terms["limits"]
             )
-            ears = pr.ear_energy(st.betas, rot[:, 1:], tg["class_index"], tg["class_probs"])
-            if ears is not None:
+            if "ears_l2" in terms and grid is None:  # keypoint stages: the ears keep the L2
+                total = total + self._pose_weight * terms["ears_l2"]
+            elif "ears_l2" in terms:  # silhouette stages: the carriage mixture instead
+                ears = pr.ear_energy(st.betas, rot[:, 1:], tg["class_index"], tg["class_probs"])
                 terms["ears"] = ears
                 total = total + self._class_cfg.ear_carriage * ears
             if "learned_pose" in terms:  # the stage's weight (_fit sets it per stage)
@@ -749,6 +756,11 @@ class BodyFitter(FitterStages):
         if self._ear_record is not None:
             ear_rot = st.rotations()[:, list(self._ear_record.ear_joints)]
             carriages = self._ear_record.classify(st.betas, ear_rot)
+        if self.priors.ear_prior is not None:  # charged or not (no mask), it is recorded
+            with torch.no_grad():
+                terms["ears"] = self.priors.ear_energy(
+                    st.betas, st.rotations()[:, 1:], tg["class_index"], tg["class_probs"]
+                )
         for k, i in enumerate(vidx.tolist()):
             params0.betas[i] = fitted.betas[k]
             params0.pose[i] = fitted.pose[k]

@@ -46,7 +46,9 @@ class FitPriors:
         pose_robust_scale: ``τ`` > 0 charges the learned prior's energy ``E`` as
             :func:`robust_energy` ``τ log(1 + E/τ)`` (0: ``E`` itself).
         ear_prior: a ``priors.ear_carriage.EarCarriagePrior`` of this model, or None. The ear
-            joints it covers leave the L2 prior (their twist stays within the joint limits).
+            joints it covers leave the ``pose`` L2 term; :meth:`pose_terms` returns their
+            squared norm apart (``ears_l2``), so that a stage can charge the L2 prior or the
+            carriage mixture on them (their twist stays within the joint limits either way).
     """
 
     def __init__(
@@ -72,6 +74,8 @@ class FitPriors:
         if pose_prior is not None:
             self._use_pose_prior(pose_prior)
         self.ear_prior = None
+        #: (J-1,) 1 for the ear prior's joints (None without an ear prior).
+        self.ear_l2_joints: torch.Tensor | None = None
         if ear_prior is not None:
             self._use_ear_prior(ear_prior)
 
@@ -84,7 +88,12 @@ class FitPriors:
         if prior.rest_template.dtype != self.dtype:
             prior = copy.deepcopy(prior).to(dtype=self.dtype)
         self.ear_prior = prior
+        before = self.l2_joints
         self._leave_l2(prior.ear_joints)
+        ears = torch.zeros_like(self.l2_joints)
+        ears[torch.as_tensor(prior.ear_joints) - 1] = 1.0
+        # the ears the L2 prior charged (not those a learned prior covers)
+        self.ear_l2_joints = ears if before is None else ears * before
 
     def _leave_l2(self, joints) -> None:
         """Take the model joints ``joints`` (indices with the root at 0) out of the L2 prior."""
@@ -148,8 +157,11 @@ class FitPriors:
         the (max-mixture) NLL above its minimum over components' means, the squared
         Mahalanobis distance for one Gaussian; for a flow the NLL above its value at the
         flow's centre (absent without a learned prior); with ``pose_robust_scale`` that
-        energy through :func:`robust_energy`."""
+        energy through :func:`robust_energy`; and ``ears_l2``, the squared norm over the ear
+        prior's joints (absent without an ear prior)."""
         terms = {"pose": pose_l2(body_aa, self.l2_joints)}
+        if self.ear_l2_joints is not None:
+            terms["ears_l2"] = pose_l2(body_aa, self.ear_l2_joints)
         if self.pose_prior is not None:
             full = torch.cat([body_aa.new_zeros(body_aa.shape[0], 1, 3), body_aa], dim=1)
             nll = self.pose_prior(full, energy="nll")
@@ -184,6 +196,8 @@ class FitPriors:
         class probabilities, else (unknown, -1, or none given) the best-fitting one."""
         if probs is not None:
             return probs.argmax(-1)
+        if cls is not None and bool((cls >= 0).all()):
+            return cls
         with torch.no_grad():
             best = self.shape_prior.energy_all(betas).argmin(-1)
         return best if cls is None else torch.where(cls >= 0, cls, best)

@@ -45,16 +45,22 @@ Where the numbers come from
 
 Use and measurements
 --------------------
-The fitter charges it when ``ClassSettings.ear_carriage`` > 0 (``--fit-quadruped-ear-carriage``;
-off by default, the figures are in that field's help) and names every fit's nearest carriage in
-``FitQuality.ear_carriage`` either way. It is not the default because it is not measured
-better where the truth is known: on the generator's own dogs the fitted shape already carries
-the ears as the true one does (pendant within 16°), and the prior pulls the semi carriages to
-the drop one. On the real sample dogs, all of pendant- or fold-eared breeds, it makes the
-ears hang instead of splaying, but its weight moves the posture choice of some of them.
-Pricked ears are not recovered with or without it: they stand above the head's outline, where
-the soft silhouette has no gradient, and turning a pendant ear erect is a shape change the
-ear joints' ranges do not allow.
+The fitter charges it on quadrupeds by default (``ClassSettings.ear_carriage`` 5e-3,
+``--fit-quadruped-ear-carriage``; the figures are in that field's help), in the silhouette
+stages only, and names every fit's nearest carriage in ``FitQuality.ear_carriage``.
+- Why there: the keypoint stages choose the posture, and there the ears have no evidence when
+  their tips are not labelled. Freed from the L2 prior in those stages, they changed which
+  posture some real dogs ended in. The ears' outline is what shows their carriage.
+- Where it helps: on real dogs, whose fitted shape rarely carries the ears as the dog does, it
+  makes drop ears hang instead of splaying sideways (held-out ear tips of 12 StanfordExtra
+  dogs, all of pendant- or fold-eared breeds).
+- Where it does not: on the generator's own dogs the fitted shape already carries the ears as
+  the true one does (pendant within 16°), and the prior pulls their semi carriages to drop.
+- Pricked ears are not recovered with or without it: they stand above the head's outline,
+  where the soft silhouette has no gradient, and turning a pendant ear erect is a shape change
+  the ear joints' ranges do not allow. Setting the ears straight to each carriage's mean and
+  scoring those by the silhouette (tried) did not recover them either: the erect one broke
+  the ears' joint limits and the mask's ear regions are a few pixels of the crop.
 """
 
 from __future__ import annotations
@@ -231,13 +237,34 @@ class EarCarriagePrior(torch.nn.Module):
         )  # (K,3)
         self.register_buffer("kappa", torch.as_tensor(kappa, dtype=dtype))
         self.register_buffer("log_coef", torch.as_tensor(np.log(w) + log_norm, dtype=dtype))
+        #: (2,3) signs that mirror the right ear's head-frame direction onto the left
+        self.register_buffer(
+            "mirror", torch.tensor([[1.0, 1.0, 1.0], [-1.0, 1.0, 1.0]], dtype=dtype)
+        )
+        # the head frame's and the ears' raw vectors are linear in the betas: lateral (left -
+        # right ear base), forward (nose - ear bases' midpoint), left / right ear joint -> tip
+        comb = torch.tensor(
+            [
+                [1.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                [-0.5, -0.5, 1.0, 0.0, 0.0, 0.0, 0.0],
+                [0.0, 0.0, 0.0, 1.0, 0.0, -1.0, 0.0],
+                [0.0, 0.0, 0.0, 0.0, 1.0, 0.0, -1.0],
+            ],
+            dtype=dtype,
+        )
+        self.register_buffer("vec_template", (comb @ self.rest_template).reshape(12))
+        self.register_buffer(
+            "vec_dirs", torch.einsum("vp,pcs->vcs", comb, self.rest_dirs).reshape(12, -1)
+        )
         self._floor = self._nll_floor_rows()  # (C,) python floats
+        self.register_buffer("floor", torch.tensor(self._floor, dtype=dtype))  # (C,)
 
     # ------------------------------------------------------------------ geometry
     def rest_points(self, betas: torch.Tensor) -> torch.Tensor:
         """(B,7,3) rest points (``rest_template`` rows) of shapes ``betas`` (B,S'), metres."""
         s = betas.shape[-1]
-        return self.rest_template + torch.einsum("bs,pcs->bpc", betas, self.rest_dirs[..., :s])
+        dirs = self.rest_dirs.reshape(-1, self.rest_dirs.shape[-1])[:, :s]  # (21,S') a view
+        return self.rest_template + (betas @ dirs.T).reshape(-1, *self.rest_template.shape)
 
     def directions(self, betas: torch.Tensor, ear_rotations: torch.Tensor) -> torch.Tensor:
         """(B,2,3) unit direction of each ear in the head frame, the right ear mirrored onto
@@ -248,17 +275,15 @@ class EarCarriagePrior(torch.nn.Module):
             ear_rotations: (B,2,3,3) local rotations of the left and right ear joints (in the
                 model's native joint frames, as the model's ``pose`` takes them).
         """
-        p = self.rest_points(betas)
-        lat = _normalise(p[:, 0] - p[:, 1])
-        fw = p[:, 2] - 0.5 * (p[:, 0] + p[:, 1])
+        s = betas.shape[-1]
+        q = torch.addmm(self.vec_template, betas, self.vec_dirs[:, :s].T).view(-1, 4, 3)
+        lat = _normalise(q[:, 0])
+        fw = q[:, 1]
         fw = _normalise(fw - (fw * lat).sum(-1, keepdim=True) * lat)
         up = torch.linalg.cross(fw, lat, dim=-1)
-        rest = p[:, 3:5] - p[:, 5:7]  # (B,2,3) ear joint -> tip
-        d = _normalise((ear_rotations @ rest[..., None])[..., 0])
+        d = _normalise((ear_rotations @ q[:, 2:, :, None])[..., 0])  # ear joint -> tip
         frame = torch.stack([lat, up, fw], dim=1)  # (B,3,3) rows: the head axes
-        h = torch.einsum("bac,bec->bea", frame, d)  # (B,2,3)
-        mirror = torch.tensor([1.0, -1.0], dtype=h.dtype, device=h.device)
-        return torch.cat([h[..., :1] * mirror[None, :, None], h[..., 1:]], dim=-1)
+        return (d @ frame.transpose(1, 2)) * self.mirror  # (B,2,3), the right ear's X negated
 
     # ------------------------------------------------------------------ density
     def _component_log_density(self, h: torch.Tensor) -> torch.Tensor:
@@ -293,8 +318,7 @@ class EarCarriagePrior(torch.nn.Module):
         """
         h = self.directions(betas, ear_rotations)
         logp = torch.logsumexp(self._component_log_density(h), dim=-1)  # (B,2,C)
-        floor = torch.tensor(self._floor, dtype=h.dtype, device=h.device)
-        energy = -2.0 * logp.sum(1) - 2.0 * floor  # (B,C)
+        energy = -2.0 * (logp.sum(1) + self.floor)  # (B,C)
         if classes is None:
             return energy[:, 0]
         known = classes >= 0

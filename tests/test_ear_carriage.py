@@ -1,6 +1,7 @@
 """The ear-carriage mixture (priors.ear_carriage): census weights, carriages of the generator's
 archetypes, energies against an independent reference, gradients, frame independence, and its
-use by the fitter (off by default, the carriage recorded either way)."""
+use by the fitter (quadrupeds' default, in the silhouette stage; the carriage recorded either
+way)."""
 
 from __future__ import annotations
 
@@ -200,25 +201,42 @@ def _dogs(model, n=2):
     return syn
 
 
-def test_the_fitter_keeps_the_l2_ears_by_default_and_records_the_carriage():
+def test_the_fitter_charges_the_carriage_only_where_it_fits_the_silhouette():
+    """Quadrupeds charge the carriage mixture by default, in the silhouette stage only: without
+    masks a fit is exactly the L2 prior's (the keypoint stages, which choose the posture, are
+    unchanged); with masks the ears move and the energy counts it. The energy and the carriage
+    are recorded either way; weight 0 turns the prior off."""
+    import dataclasses
+
+    from fitting.config import FitConfig
     from tests.conftest import fast_fit_config
 
+    assert FitConfig().quadruped.ear_carriage > 0 and FitConfig().human.ear_carriage == 0
     model = BodyModel(load_model("builtin_quadruped"))
     shape, limits = default_priors(model)
-    off = BodyFitter(model, fast_fit_config(10, 40), shape, limits)
+    cfg_off = fast_fit_config(10, 40, silhouette_iterations=15)
+    cfg_off.quadruped = dataclasses.replace(cfg_off.quadruped, ear_carriage=0.0)
+    off = BodyFitter(model, cfg_off, shape, limits)
     assert off.priors.ear_prior is None
-    cfg = fast_fit_config(10, 40)
-    cfg.quadruped.ear_carriage = 1e-3
-    on = BodyFitter(model, cfg, shape, limits)
+    on = BodyFitter(model, fast_fit_config(10, 40, silhouette_iterations=15), shape, limits)
     assert on.priors.ear_prior is not None
     ears = [j - 1 for j in on.priors.ear_prior.ear_joints]
     assert on.priors.l2_joints is not None and (on.priors.l2_joints[ears] == 0).all()
     assert int((on.priors.l2_joints == 0).sum()) == 2
+    assert on.priors.ear_l2_joints is not None
+    assert on.priors.ear_l2_joints.nonzero().flatten().tolist() == ears
     syn = _dogs(model)
-    res = off.fit(syn.obs)
-    assert [q.ear_carriage for q in res.quality] == ["drop", "drop"]  # the shape's own ears
-    assert all(math.isnan(q.ear_energy) for q in res.quality)
-    res_on = on.fit(syn.obs)
+    unmasked = dataclasses.replace(syn.obs, masks=[None] * syn.obs.batch_size)
+    res_off, res_on = off.fit(unmasked), on.fit(unmasked)
+    torch.testing.assert_close(res_on.params.pose, res_off.params.pose, rtol=0, atol=0)
+    torch.testing.assert_close(res_on.params.betas, res_off.params.betas, rtol=0, atol=0)
+    assert [q.ear_carriage for q in res_off.quality] == ["drop", "drop"]  # the shape's own ears
+    assert all(math.isnan(q.ear_energy) for q in res_off.quality)
     assert all(math.isfinite(q.ear_energy) and q.ear_energy >= 0 for q in res_on.quality)
-    summary = plausibility_summary([{"quality": q.__dict__} for q in res.quality])
+    m_off, m_on = off.fit(syn.obs), on.fit(syn.obs)
+    ej = list(on.priors.ear_prior.ear_joints)
+    moved = (m_on.params.pose[:, ej] - m_off.params.pose[:, ej]).abs().amax()
+    assert float(moved) > 1e-4  # the silhouette stage charged the mixture instead of L2
+    assert all(math.isfinite(q.ear_energy) for q in m_on.quality)
+    summary = plausibility_summary([{"quality": q.__dict__} for q in res_off.quality])
     assert summary["ear_carriage"] == {"drop": 2}
