@@ -111,6 +111,11 @@ class GaussianBank(nn.Module):
         self.register_buffer("logdet", torch.as_tensor(logdet, dtype=dtype))
         self.register_buffer("nll_const", torch.as_tensor(const, dtype=dtype))
         self.register_buffer("active", torch.as_tensor(active))
+        # W x - W mu of every component as one matrix product: W's rows stacked (C*K*D, D)
+        # and -W mu (C*K*D,), computed in float64
+        w_mu = np.einsum("ckij,ckj->cki", whiten, means)
+        self.register_buffer("whiten_rows", torch.as_tensor(whiten.reshape(-1, d), dtype=dtype))
+        self.register_buffer("neg_whiten_mean", torch.as_tensor(-w_mu.reshape(-1), dtype=dtype))
 
     # ------------------------------------------------------------------ sizes
     @property
@@ -151,9 +156,8 @@ class GaussianBank(nn.Module):
     def component_mahalanobis(self, x: torch.Tensor) -> torch.Tensor:
         """(B,D) -> (B,C,K) squared Mahalanobis distance to every component of every class."""
         self._check_x(x)
-        diff = x[:, None, None, :].to(self.means.dtype) - self.means[None]  # (B,C,K,D)
-        z = torch.einsum("ckij,bckj->bcki", self.whiten, diff)
-        return (z * z).sum(-1)
+        z = torch.addmm(self.neg_whiten_mean, x.to(self.means.dtype), self.whiten_rows.T)
+        return z.view(x.shape[0], *self.means.shape).square().sum(-1)  # W (x - mu) per comp.
 
     def selected_mahalanobis(self, x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
         """(B,D), (B,) class per sample -> (B,) :meth:`class_mahalanobis` of each sample's
