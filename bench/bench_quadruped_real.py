@@ -57,6 +57,7 @@ from bodymodels.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from fitting import BodyFitter, FitConfig
 from fitting.defaults import default_pose_prior, default_priors, model_priors
 from fitting.metrics import pa_mpvpe, pck, pck_norm_mask_area
+from fitting.plausibility import PAW_JOINTS, ground_elevation_deg
 from fitting.problem import BodyParams
 from fitting.run import resolve_holdout
 from fitting.synthetic import crop_bottom, make_synthetic
@@ -193,6 +194,7 @@ def run_setting(
     ear tips are held out of the fit, as for the real dogs, and scored (PCK@0.15 of the
     square root of the mask area, against their noisy projections)."""
     res = {k: [] for k in ("pa", "flip", "posture", "truth_posture", "bend", "twist", "limit")}
+    res.update(elev_fit=[], elev_true=[])
     res.update(ear_deg=[], ear_carriage=[], true_carriage=[])
     ears = ear_carriage_prior_for_model(model)
     ears = None if ears is None else ears.double()  # scored in float64, converted once
@@ -239,6 +241,9 @@ def run_setting(
         f_true, f_fit = r_true[..., 2], r_fit[..., 2]
         flat = [f - (f * up).sum(-1, keepdim=True) * up for f in (f_true, f_fit)]
         res["flip"] += ((flat[0] * flat[1]).sum(-1) < 0).tolist()
+        paws = [model.joint_names.index(j) for j in PAW_JOINTS]
+        for key, jts in (("elev_fit", fit.joints.double()), ("elev_true", syn.joints.double())):
+            res[key] += ground_elevation_deg(jts[:, paws], jts.mean(1)).tolist()
         for i in range(b):
             u = up[i].numpy()
             res["posture"].append(classify_posture(fit.joints[i].double().numpy(), u))
@@ -283,6 +288,15 @@ def summarise(label: str, cases, res) -> list[str]:
         if m.any()
     ]
     lines.append("  by family: " + "; ".join(by_family))
+    grounded = truth != "lie_lateral"
+    if res["elev_fit"] and grounded.any():
+        err = np.abs(np.asarray(res["elev_fit"]) - np.asarray(res["elev_true"]))[grounded]
+        true_e = np.asarray(res["elev_true"])[grounded]
+        lines.append(
+            f"  camera elevation over the paws' plane (not lying on the side, n={grounded.sum()}): "
+            f"error mean {err.mean():.1f}° median {np.median(err):.1f}° (>15°: "
+            f"{np.mean(err > 15) * 100:.0f}%); true {true_e.min():.0f}..{true_e.max():.0f}°"
+        )
     if res["ear_deg"]:
         deg = np.asarray(res["ear_deg"])
         fitc, truec = np.asarray(res["ear_carriage"]), np.asarray(res["true_carriage"])

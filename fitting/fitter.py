@@ -751,7 +751,9 @@ class BodyFitter(FitterStages):
                     out.vertices, fitted.focal[sidx], tg["principal"][sidx]
                 )
                 ious[sidx.cpu()] = hard_iou(vpx, depth, self.model.faces, grid).cpu()
-        plaus = plausibility(self.model, self.joint_limits, fitted.betas, fitted.pose)
+        plaus = plausibility(
+            self.model, self.joint_limits, fitted.betas, fitted.pose, fitted.transl
+        )
         carriages = None
         if self._ear_record is not None:
             ear_rot = st.rotations()[:, list(self._ear_record.ear_joints)]

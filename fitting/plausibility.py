@@ -21,6 +21,14 @@ Pure functions of the fitted parameters; :func:`plausibility` gives the quality-
   one plane, as for an animal standing on level ground; one paw lifted by ``h`` above the
   plane of the three others gives ``h/4`` for paws at the corners of a rectangle. Meaningful
   for standing postures; sitting and lying animals legitimately give large values.
+- **Ground elevation** (with the fit's global pose and translation, camera frame): the angle,
+  in degrees, between the line of sight to the paws' centroid and the paws' plane (its normal
+  turned towards the body), positive when the camera looks down on it. Photographs are taken
+  from about eye level to some 30-45° down, so a standing, sitting or sternal-lying animal
+  whose paws' plane the camera sees from 60° above, or from below, has been turned in depth
+  (a sitting dog facing the camera fitted as a sitting dog seen from above, or as one lying
+  along the line of sight). Meaningful where the paws stand on the ground; not for an animal
+  lying on its side.
 
 Humans get the joint violations and NaN for the quadruped-only figures.
 """
@@ -36,6 +44,7 @@ from bodymodels.rotations import axis_angle_to_matrix, swing_twist
 
 __all__ = [
     "PAW_JOINTS",
+    "ground_elevation_deg",
     "VIOLATION_TOL_DEG",
     "limit_violations",
     "paw_plane_rms",
@@ -108,6 +117,22 @@ def paw_plane_rms(points: torch.Tensor) -> torch.Tensor:
     return sv[..., -1] / math.sqrt(points.shape[-2])
 
 
+def ground_elevation_deg(paws: torch.Tensor, body: torch.Tensor) -> torch.Tensor:
+    """(B,) elevation of the camera above the paws' plane, degrees (module docstring).
+
+    Args:
+        paws: (B,P,3) paw positions, camera frame (+X right, +Y down, +Z forward), metres.
+        body: (B,3) a point of the body above its paws (e.g. the joints' centroid), the same
+            frame; orients the plane's normal.
+    """
+    paws, body = paws.double(), body.double()
+    centre = paws.mean(-2)
+    normal = torch.linalg.svd(paws - centre[:, None]).Vh[:, -1]  # (B,3) least-variance axis
+    normal = torch.where(((body - centre) * normal).sum(-1, keepdim=True) < 0, -normal, normal)
+    sight = centre / centre.norm(dim=-1, keepdim=True)  # camera -> paws
+    return torch.rad2deg(torch.asin((-(sight * normal).sum(-1)).clamp(-1.0, 1.0)))
+
+
 def _spine_axes(model, limits) -> tuple[list[int], torch.Tensor, torch.Tensor] | None:
     """Spine joint indices and their (long, dorsal) axes from the anatomical limits' frames."""
     from priors.anatomy import SPINE_JOINTS
@@ -121,21 +146,26 @@ def _spine_axes(model, limits) -> tuple[list[int], torch.Tensor, torch.Tensor] |
     return idx, f[:, :, 2], f[:, :, 1]
 
 
-def plausibility(model, limits, betas: torch.Tensor, pose: torch.Tensor) -> list[dict]:
+def plausibility(
+    model, limits, betas: torch.Tensor, pose: torch.Tensor, transl: torch.Tensor | None = None
+) -> list[dict]:
     """Plausibility fields of ``B`` fits (keys as :class:`fitting.problem.FitQuality`'s).
 
     Args:
         model: the :class:`bodymodels.model.BodyModel` fitted.
         limits: its joint-limit prior, or None (no violation figures).
         betas: (B,S) fitted shapes.
-        pose: (B,J,3) fitted local axis-angle, radians (joint 0, the global orientation, is
-            ignored: everything is measured in the body frame).
+        pose: (B,J,3) fitted local axis-angle, radians; joint 0, the global orientation in the
+            camera frame, is used only for the ground elevation (the rest is measured in the
+            body frame).
+        transl: (B,3) fitted translations, camera frame, metres; None: no ground elevation.
     """
     b = pose.shape[0]
     nan = float("nan")
     out = [
         {"limit_violations": 0, "limit_worst_deg": nan, "limit_worst_joint": ""}
         | {"spine_lateral_deg": nan, "spine_torsion_deg": nan, "paw_plane_pct": nan}
+        | {"ground_elevation_deg": nan}
         for _ in range(b)
     ]
     if b == 0:
@@ -167,4 +197,11 @@ def plausibility(model, limits, betas: torch.Tensor, pose: torch.Tensor) -> list
         rms = paw_plane_rms(joints[:, [names.index(n) for n in PAW_JOINTS]].cpu())
         for i in range(b):
             out[i]["paw_plane_pct"] = float(100.0 * rms[i] / length[i])
+        if transl is not None:
+            with torch.no_grad():
+                cam = model(betas, pose, transl).joints.cpu()
+            paws = cam[:, [names.index(n) for n in PAW_JOINTS]]
+            elev = ground_elevation_deg(paws, cam.mean(1))
+            for i in range(b):
+                out[i]["ground_elevation_deg"] = float(elev[i])
     return out

@@ -193,6 +193,9 @@ class FitQuality:
         paw_plane_pct: RMS distance of the four paws to their best-fitting plane, percent of
             the body length (~0 standing on level ground; large when sitting or lying); NaN
             for humans.
+        ground_elevation_deg: elevation of the camera above the paws' plane, degrees (+: the
+            camera looks down on it; photographs: about 0 to 30-45; meaningful where the paws
+            stand on the ground, :mod:`fitting.plausibility`); NaN for humans.
         posture: the posture start that won: ``"stand"`` (the yaw hypotheses start from the
             rest pose), a posture's name (e.g. ``"sit"``), ``"init"`` (the given
             initialisation); empty for a failed fit.
@@ -222,6 +225,7 @@ class FitQuality:
     spine_lateral_deg: float = float("nan")
     spine_torsion_deg: float = float("nan")
     paw_plane_pct: float = float("nan")
+    ground_elevation_deg: float = float("nan")
     posture: str = ""
     ear_energy: float = float("nan")
     ear_carriage: str = ""

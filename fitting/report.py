@@ -68,6 +68,7 @@ _PLAUSIBILITY = (
     "spine_lateral_deg",
     "spine_torsion_deg",
     "paw_plane_pct",
+    "ground_elevation_deg",
 )
 #: Counts reported beside them: fits beyond these values (the pseudo-label defaults).
 _PLAUSIBILITY_COUNTS = {"limit_worst_deg": 5.0, "spine_lateral_deg": 30.0}
@@ -86,6 +87,8 @@ def plausibility_summary(records: list[dict]) -> dict:
             "max": float(np.max(vals)) if vals else None,
             "n": len(vals),
         }
+        if f == "ground_elevation_deg":
+            out[f]["min"] = float(np.min(vals)) if vals else None
         if f in _PLAUSIBILITY_COUNTS:
             out[f][f"over_{_PLAUSIBILITY_COUNTS[f]:g}"] = sum(
                 v > _PLAUSIBILITY_COUNTS[f] for v in vals

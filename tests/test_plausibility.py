@@ -136,3 +136,48 @@ def test_swing_twist_axes_are_the_limit_frames(quad):
         d = rest[names.index(b)] - rest[names.index(a)]
         d[0] = 0.0
         np.testing.assert_allclose(lim.frames[names.index(a), :, 2].numpy(), d / np.linalg.norm(d))
+
+
+@pytest.mark.parametrize("down_deg", [-20.0, 0.0, 30.0, 60.0])
+def test_ground_elevation_is_the_cameras_angle_above_the_paws_plane(quad, down_deg):
+    """An animal standing in its rest pose, seen with its paws' centroid on the optical axis
+    and turned about the camera's X axis by ``down_deg``, is seen from that elevation (the
+    camera looking down on its ground by that much); turned upside down, from below."""
+    from bodymodels.rotations import axis_angle_to_matrix
+    from fitting.camera import BODY_TO_CAMERA
+
+    model, lim = quad
+    betas, pose = _zeros(model, 3)
+    tilt = axis_angle_to_matrix(torch.tensor([math.radians(down_deg), 0.0, 0.0]).double())
+    flip = axis_angle_to_matrix(torch.tensor([0.0, 0.0, math.pi]).double())  # about the sight
+    roots = torch.stack([tilt, tilt @ flip, torch.eye(3).double()]) @ BODY_TO_CAMERA.double()
+    pose[:, 0] = matrix_to_axis_angle(roots)
+    names = model.joint_names
+    paws = [names.index(n) for n in ("LFoot", "RFoot", "LFootBack", "RFootBack")]
+    centre = model(betas, pose).joints[:, paws].mean(1)
+    transl = torch.tensor([0.0, 0.0, 5.0], dtype=torch.float64) - centre
+    p = plausibility(model, lim, betas, pose, transl)
+    rest = p[2]["ground_elevation_deg"]  # the rest paws' own pitch (not quite level: < 1 deg)
+    assert abs(rest) < 1.0
+    assert p[0]["ground_elevation_deg"] - rest == pytest.approx(down_deg, abs=1e-4)
+    # upside down: the body is below its paws' plane, which the camera sees from the other side
+    assert p[1]["ground_elevation_deg"] - rest == pytest.approx(-down_deg, abs=1e-4)
+    assert math.isnan(plausibility(model, lim, betas, pose)[0]["ground_elevation_deg"])
+
+
+def test_pseudo_labels_reject_on_the_ground_elevation_except_lying_on_the_side():
+    th = QualityThresholds(max_ground_elevation_deg=45.0, min_ground_elevation_deg=-15.0)
+    good = {"kp_err_norm": 0.01, "visible_keypoints": 20, "has_mask": False}
+    good |= {"body_class": "quadruped", "posture": "sit", "ground_elevation_deg": 20.0}
+    assert decide("ok", "", good, 20, th) == (True, "")
+    acc, why = decide("ok", "", good | {"ground_elevation_deg": 50.0}, 20, th)
+    assert not acc and "ground_elevation_deg 50 > 45" in why
+    acc, why = decide("ok", "", good | {"ground_elevation_deg": -30.0}, 20, th)
+    assert not acc and "ground_elevation_deg -30 < -15" in why
+    side = good | {"posture": "lie_lateral", "ground_elevation_deg": 80.0}
+    assert decide("ok", "", side, 20, th)[0]
+    assert decide("ok", "", good | {"ground_elevation_deg": 80.0}, 20, QualityThresholds())[0]
+    recs = [{"status": "ok", "metrics": {}, "quality": {"ground_elevation_deg": v}}
+            for v in (10.0, 46.0, -4.0)]  # fmt: skip
+    agg = aggregate_metrics(recs)["plausibility"]["ground_elevation_deg"]
+    assert agg == {"mean": pytest.approx(52 / 3), "max": 46.0, "n": 3, "min": -4.0}

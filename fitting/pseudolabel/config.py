@@ -82,6 +82,21 @@ class QualityThresholds:
             "or unknown, as sitting and lying animals lift paws); unset: not checked"
         },
     )
+    max_ground_elevation_deg: float | None = field(
+        default=None,
+        metadata={
+            "help": "largest elevation of the camera above the fitted paws' plane, degrees "
+            "(quality field ground_elevation_deg; photographs: about 0 to 30-45 down; not "
+            "for fits lying on their side); unset: not checked"
+        },
+    )
+    min_ground_elevation_deg: float | None = field(
+        default=None,
+        metadata={
+            "help": "smallest elevation of the camera above the fitted paws' plane, degrees "
+            "(negative: the camera sees the ground from below); unset: not checked"
+        },
+    )
     plausibility_classes: str = field(
         default="quadruped",
         metadata={
