@@ -163,6 +163,17 @@ class RunConfig:
     device: str = field(
         default="cpu", metadata={"help": "torch device for fitting: cpu, cuda, cuda:1, mps, ..."}
     )
+    dtype: str = field(
+        default="float32",
+        metadata={
+            "help": "precision of the models and the fit: float32 or float64. In float32 an "
+            "image's fit depends on the images batched with it (--batch-size, a resumed run): "
+            "rounding differences of batched products grow through the fit to ~0.01-0.1 rad of "
+            "pose and can flip a near-tie between postures or ear carriages; float64 fits are "
+            "the same alone or batched (to ~1e-10 rad) for ~7% more CPU time (one-image "
+            "quadruped keypoint+mask fits)"
+        },
+    )
     overwrite: bool = field(default=False, metadata={"help": "refit finished instances"})
     mesh_formats: tuple[str, ...] = field(
         default=("obj", "glb"), metadata={"help": "mesh files per instance (obj, ply, glb)"}
@@ -336,6 +347,7 @@ class FitJob:
             torch.empty(1, device=self.device)
         except (RuntimeError, AssertionError) as exc:
             raise ValueError(f"device {cfg.device!r} is not usable here: {exc}") from None
+        self.dtype = fit_dtype(cfg.dtype)
         self.models: dict[str, BodyModel] = {}
         self.priors: dict[str, tuple] = {}
         if cfg.mimic:
@@ -343,7 +355,7 @@ class FitJob:
         for cls, spec in (("human", cfg.human_model), ("quadruped", cfg.quadruped_model)):
             if cls not in classes:
                 continue
-            model = BodyModel(load_model(spec), torch.float32).to(self.device)
+            model = BodyModel(load_model(spec), self.dtype).to(self.device)
             self.models[cls] = model
             paths = {
                 "human": (cfg.human_shape_prior, cfg.human_pose_prior),
@@ -667,6 +679,17 @@ def _to_lists(obj):
     return obj
 
 
+#: ``RunConfig.dtype`` names and their torch dtypes.
+FIT_DTYPES = {"float32": torch.float32, "float64": torch.float64}
+
+
+def fit_dtype(name: str) -> torch.dtype:
+    """The torch dtype of a ``RunConfig.dtype`` name; ValueError for any other."""
+    if name not in FIT_DTYPES:
+        raise ValueError(f"dtype {name!r} is not one of {sorted(FIT_DTYPES)}")
+    return FIT_DTYPES[name]
+
+
 def run_fit(
     annotations: str | Path,
     out_dir: str | Path,
@@ -691,6 +714,7 @@ def run_fit(
         :class:`RunSummary` of all instances (including earlier runs' finished ones).
     """
     cfg = cfg or RunConfig()
+    fit_dtype(cfg.dtype)  # a bad option fails before anything is read or written
     out = Path(out_dir)
     (out / INSTANCE_DIR).mkdir(parents=True, exist_ok=True)
     insts, failures = read_annotations(
