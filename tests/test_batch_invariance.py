@@ -58,3 +58,11 @@ def test_run_refuses_an_unknown_dtype(tmp_path):
     ann.write_text("[]")
     with pytest.raises(ValueError, match="dtype 'float16' is not one of"):
         run_fit(ann, tmp_path / "out", cfg=RunConfig(dtype="float16"), progress=False)
+
+
+def test_pseudo_labelling_passes_its_dtype_to_the_fits():
+    from fitting.pseudolabel.config import PseudoLabelConfig
+    from fitting.pseudolabel.engine_local import _run_config
+
+    assert _run_config(PseudoLabelConfig()).dtype == "float32"
+    assert _run_config(PseudoLabelConfig(dtype="float64")).dtype == "float64"

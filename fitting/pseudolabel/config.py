@@ -201,6 +201,14 @@ class PseudoLabelConfig:
             "help": "torch CPU threads of an in-process run (0: torch's default; workers use 1)"
         },
     )
+    dtype: str = field(
+        default="float32",
+        metadata={
+            "help": "precision of the fits, float32 or float64 (fit.py --dtype): float64 labels "
+            "do not depend on the batch an image fell into (workers, restarts), for ~7% more "
+            "CPU time"
+        },
+    )
     use_masks: bool = field(
         default=True, metadata={"help": "use the annotations' silhouettes (fit term and IoU check)"}
     )

@@ -77,6 +77,7 @@ def _run_config(cfg: PseudoLabelConfig) -> RunConfig:
         default_family=cfg.default_family,
         batch_size=cfg.batch_size,
         threads=cfg.threads,
+        dtype=cfg.dtype,
         mesh_formats=(),
         overlays=False,
         mimic=False,
