@@ -283,7 +283,7 @@ def main() -> None:
         fit_j, fit_r, kp_err = [], [], []
         for s in range(0, n, args.batch):
             idx = torch.arange(s, min(n, s + args.batch))
-            out = fitter.fit(_subset(obs, idx))
+            out = fitter.fit(obs.index(idx))
             fit_j.append(out.joints_3d[:, limbs].double())
             kp_err += [q.kp_err_px for q in out.quality]
             if reg_w is not None:
@@ -330,15 +330,6 @@ def _by_kind(err: torch.Tensor, kind: np.ndarray) -> str:
     """Mean error per source kind (positions npz, BVH)."""
     return "; ".join(f"{k} {err[torch.as_tensor(kind == k)].mean():.1f}"
                      for k in ("positions", "bvh") if (kind == k).any())  # fmt: skip
-
-
-def _subset(obs, idx):
-    """Observations of the instances ``idx``."""
-    return dataclasses.replace(
-        obs, keypoints=obs.keypoints[idx], confidence=obs.confidence[idx],
-        image_size=obs.image_size[idx], bbox=obs.bbox[idx], masks=[obs.masks[i] for i in idx],
-        eval_confidence=obs.eval_confidence[idx],
-    )  # fmt: skip
 
 
 if __name__ == "__main__":

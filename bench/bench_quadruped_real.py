@@ -202,6 +202,7 @@ def run_setting(
     held = torch.as_tensor(resolve_holdout(HELD_OUT, LAYOUT))
     t_total, n = 0.0, len(cases["family"])
     sp = fitter.priors.shape_prior
+    paws = [model.joint_names.index(j) for j in PAW_JOINTS]
     for start in range(0, n, batch):
         sl = slice(start, min(n, start + batch))
         b = sl.stop - sl.start
@@ -241,7 +242,6 @@ def run_setting(
         f_true, f_fit = r_true[..., 2], r_fit[..., 2]
         flat = [f - (f * up).sum(-1, keepdim=True) * up for f in (f_true, f_fit)]
         res["flip"] += ((flat[0] * flat[1]).sum(-1) < 0).tolist()
-        paws = [model.joint_names.index(j) for j in PAW_JOINTS]
         for key, jts in (("elev_fit", fit.joints.double()), ("elev_true", syn.joints.double())):
             res[key] += ground_elevation_deg(jts[:, paws], jts.mean(1)).tolist()
         for i in range(b):

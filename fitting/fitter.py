@@ -288,12 +288,13 @@ class BodyFitter(FitterStages):
                 + self._pose_weight * terms["pose"]
                 + self._limit_weight * terms["limits"]
             )
-            if "ears_l2" in terms and grid is None:  # keypoint stages: the ears keep the L2
-                total = total + self._pose_weight * terms["ears_l2"]
-            elif "ears_l2" in terms:  # silhouette stages: the carriage mixture instead
-                ears = pr.ear_energy(st.betas, rot[:, 1:], tg["class_index"], tg["class_probs"])
-                terms["ears"] = ears
-                total = total + self._class_cfg.ear_carriage * ears
+            if "ears_l2" in terms:  # keypoint stages: the L2 prior; silhouette: the carriages
+                if grid is None:
+                    total = total + self._pose_weight * terms["ears_l2"]
+                else:
+                    c = (tg["class_index"], tg["class_probs"])
+                    terms["ears"] = pr.ear_energy(st.betas, rot[:, 1:], *c)
+                    total = total + self._class_cfg.ear_carriage * terms["ears"]
             if "learned_pose" in terms:  # the stage's weight (_fit sets it per stage)
                 wl = tg.get("learned_pose_weight", self.learned_pose_weight)
                 total = total + wl * terms["learned_pose"]
@@ -756,13 +757,16 @@ class BodyFitter(FitterStages):
         )
         carriages = None
         if self._ear_record is not None:
-            ear_rot = st.rotations()[:, list(self._ear_record.ear_joints)]
-            carriages = self._ear_record.classify(st.betas, ear_rot)
-        if self.priors.ear_prior is not None:  # charged or not (no mask), it is recorded
             with torch.no_grad():
-                terms["ears"] = self.priors.ear_energy(
-                    st.betas, st.rotations()[:, 1:], tg["class_index"], tg["class_probs"]
-                )
+                rot = st.rotations()
+            carriages = self._ear_record.classify(
+                st.betas, rot[:, list(self._ear_record.ear_joints)]
+            )
+            if self.priors.ear_prior is not None:  # charged or not (no mask), it is recorded
+                with torch.no_grad():
+                    terms["ears"] = self.priors.ear_energy(
+                        st.betas, rot[:, 1:], tg["class_index"], tg["class_probs"]
+                    )
         for k, i in enumerate(vidx.tolist()):
             params0.betas[i] = fitted.betas[k]
             params0.pose[i] = fitted.pose[k]

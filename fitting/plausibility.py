@@ -194,14 +194,14 @@ def plausibility(
             joints = model(betas, body).joints
             rest = model(betas).vertices[..., 2]
         length = (rest.amax(-1) - rest.amin(-1)).double().cpu()
-        rms = paw_plane_rms(joints[:, [names.index(n) for n in PAW_JOINTS]].cpu())
+        paw_idx = [names.index(n) for n in PAW_JOINTS]
+        rms = paw_plane_rms(joints[:, paw_idx].cpu())
         for i in range(b):
             out[i]["paw_plane_pct"] = float(100.0 * rms[i] / length[i])
         if transl is not None:
             with torch.no_grad():
                 cam = model(betas, pose, transl).joints.cpu()
-            paws = cam[:, [names.index(n) for n in PAW_JOINTS]]
-            elev = ground_elevation_deg(paws, cam.mean(1))
+            elev = ground_elevation_deg(cam[:, paw_idx], cam.mean(1))
             for i in range(b):
                 out[i]["ground_elevation_deg"] = float(elev[i])
     return out

@@ -63,6 +63,18 @@ class Observations:
         hw = self.image_size
         return torch.stack([hw[:, 1], hw[:, 0]], -1) / 2
 
+    def index(self, idx) -> Observations:
+        """The observations of instances ``idx`` (a sequence of indices or a 1-D long tensor),
+        in that order; per-instance fields are taken, ``layout`` is kept."""
+        rows = [int(i) for i in idx]
+        t = torch.as_tensor(rows, dtype=torch.long)
+        taken = {}
+        for f in self.__dataclass_fields__:
+            v = getattr(self, f)
+            taken[f] = v[t] if torch.is_tensor(v) else v
+        taken["masks"] = [self.masks[i] for i in rows]
+        return Observations(**taken)
+
     def to(self, device: torch.device | str) -> Observations:
         """A copy with every tensor on ``device`` (masks stay numpy)."""
         moved = {

@@ -70,6 +70,8 @@ _PLAUSIBILITY = (
     "paw_plane_pct",
     "ground_elevation_deg",
 )
+#: Fields whose minimum is reported too (a signed angle: both ends are implausible).
+_PLAUSIBILITY_MIN = ("ground_elevation_deg",)
 #: Counts reported beside them: fits beyond these values (the pseudo-label defaults).
 _PLAUSIBILITY_COUNTS = {"limit_worst_deg": 5.0, "spine_lateral_deg": 30.0}
 
@@ -87,7 +89,7 @@ def plausibility_summary(records: list[dict]) -> dict:
             "max": float(np.max(vals)) if vals else None,
             "n": len(vals),
         }
-        if f == "ground_elevation_deg":
+        if f in _PLAUSIBILITY_MIN:
             out[f]["min"] = float(np.min(vals)) if vals else None
         if f in _PLAUSIBILITY_COUNTS:
             out[f][f"over_{_PLAUSIBILITY_COUNTS[f]:g}"] = sum(

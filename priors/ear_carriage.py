@@ -260,12 +260,6 @@ class EarCarriagePrior(torch.nn.Module):
         self.register_buffer("floor", torch.tensor(self._floor, dtype=dtype))  # (C,)
 
     # ------------------------------------------------------------------ geometry
-    def rest_points(self, betas: torch.Tensor) -> torch.Tensor:
-        """(B,7,3) rest points (``rest_template`` rows) of shapes ``betas`` (B,S'), metres."""
-        s = betas.shape[-1]
-        dirs = self.rest_dirs.reshape(-1, self.rest_dirs.shape[-1])[:, :s]  # (21,S') a view
-        return self.rest_template + (betas @ dirs.T).reshape(-1, *self.rest_template.shape)
-
     def directions(self, betas: torch.Tensor, ear_rotations: torch.Tensor) -> torch.Tensor:
         """(B,2,3) unit direction of each ear in the head frame, the right ear mirrored onto
         the left (+X out, +Y up, +Z forward).

@@ -9,8 +9,6 @@ mixed instances (a batch mean, a shared early stop) would break this.
 
 from __future__ import annotations
 
-import dataclasses
-
 import pytest
 import torch
 
@@ -22,21 +20,6 @@ from fitting.synthetic import make_synthetic
 from tests.conftest import fast_fit_config
 
 
-def _row(obs, i: int):
-    """Observation ``i`` of a batch as a batch of one."""
-
-    def pick(v):
-        if isinstance(v, torch.Tensor) and v.dim() > 0 and v.shape[0] == obs.batch_size:
-            return v[i : i + 1]
-        if isinstance(v, list) and len(v) == obs.batch_size:
-            return v[i : i + 1]
-        return v
-
-    return dataclasses.replace(
-        obs, **{f.name: pick(getattr(obs, f.name)) for f in dataclasses.fields(obs)}
-    )
-
-
 def test_a_float64_quadruped_fit_is_the_same_alone_and_batched():
     model = BodyModel(load_model("builtin_quadruped"), torch.float64)
     shape, limits, pose = model_priors(model, None, None)
@@ -45,7 +28,7 @@ def test_a_float64_quadruped_fit_is_the_same_alone_and_batched():
     syn = make_synthetic(model, "stanford_extra24", 3, seed=11, masks=True, limits=limits)
     batched = fitter.fit(syn.obs)
     for i in range(3):
-        alone = fitter.fit(_row(syn.obs, i))
+        alone = fitter.fit(syn.obs.index([i]))
         torch.testing.assert_close(alone.params.pose[0], batched.params.pose[i], rtol=0, atol=1e-6)
         torch.testing.assert_close(
             alone.params.betas[0], batched.params.betas[i], rtol=0, atol=1e-6

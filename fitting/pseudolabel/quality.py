@@ -111,15 +111,17 @@ def _plausibility(quality: dict, th: QualityThresholds) -> list[str]:
     ]
     if quality.get("posture", "") in ("", "stand"):
         tests.append(("paw_plane_pct", th.max_paw_plane_pct))
-    grounded = quality.get("posture", "") not in LYING_ON_SIDE
-    if grounded:
+    lows = []
+    if quality.get("posture", "") not in LYING_ON_SIDE:
         tests.append(("ground_elevation_deg", th.max_ground_elevation_deg))
+        lows.append(("ground_elevation_deg", th.min_ground_elevation_deg))
     why = []
     for name, limit in tests:
         v = quality.get(name)
         if limit is not None and _finite(v) and v > limit:
             why.append(f"{name} {v:.3g} > {limit:g}")
-    v, low = quality.get("ground_elevation_deg"), th.min_ground_elevation_deg
-    if grounded and low is not None and _finite(v) and v < low:
-        why.append(f"ground_elevation_deg {v:.3g} < {low:g}")
+    for name, limit in lows:
+        v = quality.get(name)
+        if limit is not None and _finite(v) and v < limit:
+            why.append(f"{name} {v:.3g} < {limit:g}")
     return why
