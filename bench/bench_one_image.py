@@ -18,6 +18,12 @@ for a second round::
         --label old) & \\
     (cd NEW_TREE && PYTHONPATH=$PWD taskset -c 1 python bench/bench_one_image.py --label new); wait
 
+The best and median over 12 different images moved by up to 10% between such pairs. With
+``--passes 3`` each image's time is the least of 3 fits of it and the total is the figure to
+compare: the ratio of two trees' totals came out 1.280 and 1.281 in one pair of runs (cores
+swapped), 1.316 and 1.230 in another an hour later (bench/results/one_image.txt). Take the mean
+of several pairs.
+
 Run from an older tree, the script takes that tree's priors (``fitting.defaults.model_priors``,
 or ``default_priors`` where the tree predates it). Appends to bench/results/one_image.txt.
 """
@@ -26,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import time
 
 import numpy as np
@@ -56,20 +63,25 @@ def _priors(model):
     return model_priors(model, None, None)
 
 
-def time_case(case: str, repeats: int) -> list[float]:
-    """CPU seconds of ``repeats`` one-image fits of ``case`` (after a warm-up fit)."""
+def time_case(case: str, repeats: int, passes: int = 1) -> list[float]:
+    """CPU seconds of ``repeats`` one-image fits of ``case`` (after a warm-up fit), each the
+    least of ``passes`` fits of that image (the passes go over all images in turn)."""
     spec, layout, mask = CASES[case]
     model = BodyModel(load_model(spec), torch.float32)
     shape, limits, pose = _priors(model)
     cfg = FitConfig() if mask else dataclasses.replace(FitConfig(), silhouette_iterations=0)
     fitter = BodyFitter(model, cfg, shape, limits, pose)
     fitter.fit(make_synthetic(model, layout, 1, seed=FIRST_SEED - 1, masks=mask, limits=limits).obs)
-    times = []
-    for k in range(repeats):
-        syn = make_synthetic(model, layout, 1, seed=FIRST_SEED + k, masks=mask, limits=limits)
-        t0 = time.process_time()
-        fitter.fit(syn.obs)
-        times.append(time.process_time() - t0)
+    obs = [
+        make_synthetic(model, layout, 1, seed=FIRST_SEED + k, masks=mask, limits=limits).obs
+        for k in range(repeats)
+    ]
+    times = [math.inf] * repeats
+    for _ in range(passes):
+        for k, o in enumerate(obs):
+            t0 = time.process_time()
+            fitter.fit(o)
+            times[k] = min(times[k], time.process_time() - t0)
     return times
 
 
@@ -78,16 +90,25 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=8, help="images per case")
     ap.add_argument("--cases", default=",".join(CASES), help="comma list of cases")
     ap.add_argument("--label", default="", help="a name for this tree in the results")
+    ap.add_argument(
+        "--passes",
+        type=int,
+        default=1,
+        help="fits of each image; its time is the least of them (noise on this machine only "
+        "ever adds time, so 3 passes give figures that repeat to a few per cent)",
+    )
     args = ap.parse_args()
     torch.set_num_threads(1)
-    lines = [run_header(f"bench_one_image label={args.label or '-'} repeats={args.repeats}")]
+    head = f"bench_one_image label={args.label or '-'} repeats={args.repeats} passes={args.passes}"
+    lines = [run_header(head)]
     for case in [c for c in args.cases.split(",") if c]:
         if case not in CASES:
             raise SystemExit(f"unknown case {case!r}; cases: {', '.join(CASES)}")
-        t = time_case(case, args.repeats)
+        t = time_case(case, args.repeats, args.passes)
         lines.append(
             f"{args.label + ': ' if args.label else ''}{case}: CPU best {min(t):.3f} s, "
-            f"median {float(np.median(t)):.3f} s over {len(t)} images"
+            f"median {float(np.median(t)):.3f} s, total {sum(t):.2f} s over {len(t)} images"
+            + (f" (each the least of {args.passes} fits)" if args.passes > 1 else "")
         )
     append_results("one_image.txt", lines)
 

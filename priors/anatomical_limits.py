@@ -32,6 +32,7 @@ import torch
 from torch import nn
 
 from bodymodels.rotations import (
+    _EULER_EDGE,
     axis_angle_to_euler_xyz,
     euler_xyz_to_matrix,
     matrix_to_axis_angle,
@@ -155,7 +156,18 @@ class AnatomicalJointLimits(nn.Module):
         return (self.violations(pose) ** 2).sum((-1, -2))
 
     def energy_from_matrices(self, rotations: torch.Tensor) -> torch.Tensor:
-        """:meth:`forward` of (B,J,3,3) local rotation matrices (the same value)."""
+        """:meth:`forward` of (B,J,3,3) local rotation matrices (the same value), with its
+        gradient in closed form (:class:`_MatrixLimitEnergy`; the fitter calls this every
+        iteration)."""
+        if rotations.shape[1] != self.num_joints:
+            raise ValueError(
+                f"pose has {rotations.shape[1]} joints, the limits cover {self.num_joints}"
+            )
+        return _MatrixLimitEnergy.apply(rotations, self)
+
+    def reference_energy_from_matrices(self, rotations: torch.Tensor) -> torch.Tensor:
+        """:meth:`energy_from_matrices` by autograd through :meth:`angles_from_matrices`
+        (slower): the reference the tests hold it to."""
         v = self._beyond(self.angles_from_matrices(rotations))
         return (v**2).sum((-1, -2))
 
@@ -188,6 +200,50 @@ class AnatomicalJointLimits(nn.Module):
                 f"[{math.degrees(lo[j, k]):+.1f}, {math.degrees(hi[j, k]):+.1f}]"
             )
         return out
+
+
+class _MatrixLimitEnergy(torch.autograd.Function):
+    """:meth:`AnatomicalJointLimits.energy_from_matrices` and its gradient with respect to the
+    rotations, computed together without an autograd graph.
+
+    With ``M = F^T R F`` per joint, ``a = atan2(-M12, M22)``, ``b = asin(M02)`` (``M02``
+    clamped as :func:`~bodymodels.rotations.matrix_to_euler_xyz` clamps it),
+    ``c = atan2(-M01, M00)`` and ``E = sum v^2`` of the violations ``v`` (each ``t - bound``
+    where beyond it): ``dE/dt = 2 v``; ``da/dM12 = -M22 / r_a``, ``da/dM22 = M12 / r_a``
+    (``r_a = M12^2 + M22^2``), ``db/dM02 = 1 / sqrt(1 - M02^2)`` inside the clamp,
+    ``dc/dM01 = -M00 / r_c``, ``dc/dM00 = M01 / r_c``; and ``dE/dR = F (dE/dM) F^T``.
+    """
+
+    @staticmethod
+    def forward(ctx, rotations, limits):  # noqa: D102
+        f = limits.frames.to(rotations.dtype)
+        m = f.transpose(-1, -2) @ rotations @ f  # (B,J,3,3)
+        m00, m01, m02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
+        m12, m22 = m[..., 1, 2], m[..., 2, 2]
+        inside = m02.abs() <= _EULER_EDGE
+        s = m02.clamp(-_EULER_EDGE, _EULER_EDGE)
+        t = torch.stack([torch.atan2(-m12, m22), torch.asin(s), torch.atan2(-m01, m00)], -1)
+        v = limits._beyond(t)  # (B,J,3)
+        g = 2.0 * v
+        ra = m12 * m12 + m22 * m22
+        rc = m01 * m01 + m00 * m00
+        gb = torch.where(inside, g[..., 1] / torch.sqrt(1.0 - s * s), torch.zeros_like(s))
+        zero = torch.zeros_like(m00)
+        dm = torch.stack(
+            [
+                g[..., 2] * m01 / rc, -g[..., 2] * m00 / rc, gb,
+                zero, zero, -g[..., 0] * m22 / ra,
+                zero, zero, g[..., 0] * m12 / ra,
+            ],
+            dim=-1,
+        ).view(m.shape)  # fmt: skip
+        ctx.save_for_backward(f @ dm @ f.transpose(-1, -2))
+        return (v * v).sum((-1, -2))
+
+    @staticmethod
+    def backward(ctx, grad):  # noqa: D102
+        (g,) = ctx.saved_tensors
+        return grad[:, None, None, None] * g, None
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

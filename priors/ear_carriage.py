@@ -260,6 +260,18 @@ class EarCarriagePrior(torch.nn.Module):
         self.register_buffer("floor", torch.tensor(self._floor, dtype=dtype))  # (C,)
 
     # ------------------------------------------------------------------ geometry
+    def _vectors_and_frame(self, betas: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B,4,3) the raw vectors (lateral, forward, left / right ear joint -> tip) of shapes
+        (B,S') and (B,3,3) the head frame, rows the head's axes (+X left, +Y up, +Z forward)
+        in the model's native rest frame."""
+        s = betas.shape[-1]
+        q = torch.addmm(self.vec_template, betas, self.vec_dirs[:, :s].T).view(-1, 4, 3)
+        lat = _normalise(q[:, 0])
+        fw = q[:, 1]
+        fw = _normalise(fw - (fw * lat).sum(-1, keepdim=True) * lat)
+        up = torch.linalg.cross(fw, lat, dim=-1)
+        return q, torch.stack([lat, up, fw], dim=1)
+
     def directions(self, betas: torch.Tensor, ear_rotations: torch.Tensor) -> torch.Tensor:
         """(B,2,3) unit direction of each ear in the head frame, the right ear mirrored onto
         the left (+X out, +Y up, +Z forward).
@@ -269,14 +281,8 @@ class EarCarriagePrior(torch.nn.Module):
             ear_rotations: (B,2,3,3) local rotations of the left and right ear joints (in the
                 model's native joint frames, as the model's ``pose`` takes them).
         """
-        s = betas.shape[-1]
-        q = torch.addmm(self.vec_template, betas, self.vec_dirs[:, :s].T).view(-1, 4, 3)
-        lat = _normalise(q[:, 0])
-        fw = q[:, 1]
-        fw = _normalise(fw - (fw * lat).sum(-1, keepdim=True) * lat)
-        up = torch.linalg.cross(fw, lat, dim=-1)
+        q, frame = self._vectors_and_frame(betas)
         d = _normalise((ear_rotations @ q[:, 2:, :, None])[..., 0])  # ear joint -> tip
-        frame = torch.stack([lat, up, fw], dim=1)  # (B,3,3) rows: the head axes
         return (d @ frame.transpose(1, 2)) * self.mirror  # (B,2,3), the right ear's X negated
 
     # ------------------------------------------------------------------ density
@@ -304,20 +310,28 @@ class EarCarriagePrior(torch.nn.Module):
     ) -> torch.Tensor:
         """(B,) twice the two-ear negative log-likelihood above the class's floor.
 
+        Value and gradient (to the betas and the ear rotations) are computed in closed form
+        (:class:`_EarEnergy`), equal to :meth:`reference_energy`'s.
+
         Args:
             betas: (B,S') shape coefficients.
             ear_rotations: (B,2,3,3) local rotations of the ear joints (model's joint frames).
             classes: (B,) long shape-prior class of each row (-1: unknown, the class that fits
                 best); None: class 0.
         """
+        return _EarEnergy.apply(betas, ear_rotations, classes, self)
+
+    def reference_energy(
+        self,
+        betas: torch.Tensor,
+        ear_rotations: torch.Tensor,
+        classes: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """:meth:`forward` by autograd through :meth:`directions` (slower): the reference the
+        tests hold it to."""
         h = self.directions(betas, ear_rotations)
         logp = torch.logsumexp(self._component_log_density(h), dim=-1)  # (B,2,C)
-        energy = -2.0 * (logp.sum(1) + self.floor)  # (B,C)
-        if classes is None:
-            return energy[:, 0]
-        known = classes >= 0
-        e = energy.gather(1, classes.clamp_min(0).clamp_max(energy.shape[1] - 1)[:, None])[:, 0]
-        return torch.where(known, e, energy.min(-1).values)
+        return _select_class(-2.0 * (logp.sum(1) + self.floor), classes)
 
     def classify(self, betas: torch.Tensor, ear_rotations: torch.Tensor) -> list[str]:
         """The carriage both ears are closest to (largest summed ``kappa mu . d``), per row."""
@@ -329,6 +343,83 @@ class EarCarriagePrior(torch.nn.Module):
         (:meth:`directions`)."""
         score = (self.kappa * (directions @ self.mu.T)).sum(1)  # (B,K)
         return [self.carriage_names[int(k)] for k in score.argmax(-1)]
+
+
+def _select_class(energy: torch.Tensor, classes: torch.Tensor | None) -> torch.Tensor:
+    """(B,) each row's class's energy of (B,C) ``energy`` (-1: the lowest; None: class 0)."""
+    if classes is None:
+        return energy[:, 0]
+    e = energy.gather(1, classes.clamp(0, energy.shape[1] - 1)[:, None])[:, 0]
+    return torch.where(classes >= 0, e, energy.min(-1).values)
+
+
+class _EarEnergy(torch.autograd.Function):
+    """:meth:`EarCarriagePrior.forward` and its gradient with respect to the betas and the ear
+    rotations, computed together without an autograd graph: the mixture, the head frame and the
+    ear vectors have closed-form gradients, and a graph of their ~60 small operations cost more
+    per call than the rest of the prior terms together.
+
+    Forward, per row: the raw vectors ``q = T + D beta`` (lateral ``q0``, forward ``q1``, ear
+    vectors ``v_e``), ``l = q0/|q0|``, ``w = q1 - (q1.l) l``, ``f = w/|w|``, ``p = f x l``
+    (the head frame ``F``, rows ``l, p, f``), ``u_e = R_e v_e``, ``d_e = u_e/|u_e|``,
+    ``h_e = m_e * (F d_e)`` (mirror ``m_e``) and ``E = -2 sum_e log sum_k exp(a_ck + kappa_k
+    (mu_k . h_e - 1)) - 2 floor_c``. Backward, by the chain rule through those steps:
+    ``dE/dh_e = -2 sum_k r_ek kappa_k mu_k`` (``r`` the components' responsibilities in the
+    row's class); ``dE/dF = sum_e (m_e * dE/dh_e) d_e^T``; ``dE/du_e = (I - d_e d_e^T) F^T
+    (m_e * dE/dh_e) / |u_e|``, ``dE/dR_e = dE/du_e v_e^T``, ``dE/dv_e = R_e^T dE/du_e``; the
+    cross product adds ``l x g_p`` to ``g_f`` and ``g_p x f`` to ``g_l``; then
+    ``g_w = (I - f f^T) g_f / |w|``, ``dE/dq1 = g_w - l (l.g_w)``, ``g_l -= (q1.l) g_w +
+    (l.g_w) q1``, ``dE/dq0 = (I - l l^T) g_l / |q0|``, and ``dE/dbeta = D^T dE/dq``.
+    """
+
+    @staticmethod
+    def forward(ctx, betas, ear_rotations, classes, prior):  # noqa: D102
+        n_betas = betas.shape[-1]
+        dirs = prior.vec_dirs[:, :n_betas]
+        q = torch.addmm(prior.vec_template, betas, dirs.T).view(-1, 4, 3)
+        q0, q1, vectors = q[:, 0], q[:, 1], q[:, 2:]
+        n0 = q0.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        lat = q0 / n0
+        c1 = (q1 * lat).sum(-1, keepdim=True)
+        w = q1 - c1 * lat
+        nw = w.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        fw = w / nw
+        up = torch.linalg.cross(fw, lat, dim=-1)
+        frame = torch.stack([lat, up, fw], dim=1)  # (B,3,3)
+        u = (ear_rotations @ vectors[..., None])[..., 0]  # (B,2,3)
+        norm = u.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        d = u / norm
+        h = (d @ frame.transpose(1, 2)) * prior.mirror  # (B,2,3)
+        lp = prior._component_log_density(h)  # (B,2,C,K)
+        lse = torch.logsumexp(lp, dim=-1)  # (B,2,C)
+        energy_all = -2.0 * (lse.sum(1) + prior.floor)  # (B,C)
+        if classes is None:
+            cls = torch.zeros(u.shape[0], dtype=torch.long, device=u.device)
+        else:
+            cls = torch.where(classes >= 0, classes, energy_all.argmin(-1))
+        rows = torch.arange(u.shape[0], device=u.device)
+        resp = torch.exp(lp[rows, :, cls] - lse[rows, :, cls, None])  # (B,2,K)
+        dh = ((-2.0 * resp * prior.kappa) @ prior.mu) * prior.mirror  # m * dE/dh (B,2,3)
+        dd = dh @ frame  # F^T (m * dE/dh), as rows
+        du = (dd - d * (d * dd).sum(-1, keepdim=True)) / norm
+        d_rot = du[..., :, None] * vectors[..., None, :]  # (B,2,3,3)
+        d_vec = (ear_rotations.transpose(-1, -2) @ du[..., None])[..., 0]  # (B,2,3)
+        g = dh.transpose(1, 2) @ d  # dE/dF (B,3,3), rows: g_l, g_p, g_f
+        g_l = g[:, 0] + torch.linalg.cross(g[:, 1], fw, dim=-1)
+        g_f = g[:, 2] + torch.linalg.cross(lat, g[:, 1], dim=-1)
+        g_w = (g_f - fw * (fw * g_f).sum(-1, keepdim=True)) / nw
+        lg = (lat * g_w).sum(-1, keepdim=True)
+        d_q1 = g_w - lat * lg
+        g_l = g_l - c1 * g_w - lg * q1
+        d_q0 = (g_l - lat * (lat * g_l).sum(-1, keepdim=True)) / n0
+        d_q = torch.cat([d_q0, d_q1, d_vec.flatten(1)], dim=1)  # (B,12)
+        ctx.save_for_backward(d_q @ dirs, d_rot)
+        return energy_all.gather(1, cls[:, None])[:, 0]
+
+    @staticmethod
+    def backward(ctx, grad):  # noqa: D102
+        d_betas, d_rot = ctx.saved_tensors
+        return grad[:, None] * d_betas, grad[:, None, None, None] * d_rot, None, None
 
 
 def _normalise(v: torch.Tensor) -> torch.Tensor:

@@ -175,6 +175,12 @@ class GaussianBank(nn.Module):
         """(B,D) -> (B,C,K) per-component NLL including ``-log w_k`` (inf for padding)."""
         return 0.5 * self.component_mahalanobis(x) + self.nll_const[None]
 
+    def first_class_nll(self, x: torch.Tensor) -> torch.Tensor:
+        """(B,D) -> (B,) :meth:`class_nll` of class 0 alone, with its gradient in closed form
+        (:class:`_FirstClassNLL`; a pose prior's energy, evaluated every fit iteration)."""
+        self._check_x(x)
+        return _FirstClassNLL.apply(x.to(self.means.dtype), self)
+
     def class_nll(self, x: torch.Tensor) -> torch.Tensor:
         """(B,D) -> (B,C) max-mixture NLL ``min_k nll_k`` per class (exact NLL when K=1)."""
         return self.component_nll(x).min(-1).values
@@ -193,3 +199,26 @@ class GaussianBank(nn.Module):
     def class_log_likelihood(self, x: torch.Tensor) -> torch.Tensor:
         """(B,D) -> (B,C) exact mixture log-likelihood ``log sum_k w_k N(x|mu_k,Sigma_k)``."""
         return torch.logsumexp(-self.component_nll(x), dim=-1)
+
+
+class _FirstClassNLL(torch.autograd.Function):
+    """Class 0's max-mixture NLL ``min_k nll_k(x)`` and its gradient ``W_k^T W_k (x - mu_k)``
+    of the winning component ``k``, computed together without an autograd graph (the same
+    value and gradient as :meth:`GaussianBank.class_nll`'s through autograd, ties going to the
+    first component as ``torch.min``'s do)."""
+
+    @staticmethod
+    def forward(ctx, x, bank):  # noqa: D102
+        k, d = bank.means.shape[1:]
+        rows = bank.whiten_rows[: k * d]  # class 0's W stacked (K*D, D)
+        z = torch.addmm(bank.neg_whiten_mean[: k * d], x, rows.T).view(-1, k, d)
+        nll = 0.5 * (z * z).sum(-1) + bank.nll_const[0]  # (B,K)
+        best = nll.argmin(-1)
+        idx = torch.arange(x.shape[0], device=x.device)
+        ctx.save_for_backward((z[idx, best, None, :] @ bank.whiten[0, best])[:, 0])  # z^T W
+        return nll[idx, best]
+
+    @staticmethod
+    def backward(ctx, grad):  # noqa: D102
+        (g,) = ctx.saved_tensors
+        return grad[:, None] * g, None

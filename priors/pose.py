@@ -138,7 +138,7 @@ class PosePrior(GaussianBank):
         """
         x = self.select(pose)
         if energy == "nll":
-            return self.class_nll(x)[:, 0]
+            return self.first_class_nll(x)
         if energy == "mahalanobis":
             return self.class_mahalanobis(x)[:, 0]
         raise ValueError(f"unknown energy {energy!r}; choose 'nll' or 'mahalanobis'")

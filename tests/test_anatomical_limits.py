@@ -216,3 +216,22 @@ def test_energy_from_matrices_equals_the_axis_angle_path(builtin, tmp_path, mode
         return pr.limit_energy(full, axis_angle_to_matrix(full))
 
     assert torch.autograd.gradcheck(energy, (small,))
+
+
+def test_closed_form_matrix_limit_gradient_equals_autograd(builtin):
+    """energy_from_matrices's hand-written gradient (_MatrixLimitEnergy) equals autograd's
+    through angles_from_matrices (reference_energy_from_matrices), on rotations far beyond
+    the ranges and, by gradcheck, on perturbed matrices that are not rotations (every
+    derivative, not only the tangent ones)."""
+    _, lim = builtin
+    gen = torch.Generator().manual_seed(9)
+    aa = torch.randn(5, lim.num_joints, 3, generator=gen, dtype=torch.float64) * 1.2
+    rot = axis_angle_to_matrix(aa).requires_grad_(True)
+    fast, slow = lim.energy_from_matrices(rot), lim.reference_energy_from_matrices(rot)
+    assert float(fast.detach().min()) > 0.1
+    torch.testing.assert_close(fast, slow, rtol=1e-12, atol=1e-12)
+    (g_fast,) = torch.autograd.grad(fast.sum(), rot)
+    (g_slow,) = torch.autograd.grad(slow.sum(), rot)
+    torch.testing.assert_close(g_fast, g_slow, rtol=1e-10, atol=1e-10)
+    skew = (rot.detach() + 0.05 * torch.randn(rot.shape, generator=gen, dtype=torch.float64))[:2]
+    assert torch.autograd.gradcheck(lim.energy_from_matrices, (skew.requires_grad_(),))

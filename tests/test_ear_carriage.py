@@ -160,6 +160,33 @@ def test_exact_float64_gradients(model, prior):
     )
 
 
+@pytest.mark.parametrize("classes", [None, [1, 0, -1, 3, -1, 2]])
+def test_closed_form_gradient_equals_autograd_through_the_directions(model, prior, classes):
+    """forward's hand-written value and gradient (_EarEnergy: mixture, head frame, ear
+    vectors) equal autograd's through directions() (reference_energy), for every betas
+    length, known and unknown classes, and rotations that are not rotations (gradcheck on
+    the matrices themselves checks every derivative, not only the tangent ones)."""
+    g = torch.Generator().manual_seed(11)
+    cls = None if classes is None else torch.tensor(classes)
+    rot = axis_angle_to_matrix(torch.randn(6, 2, 3, generator=g, dtype=torch.float64))
+    for n_betas in (3, model.num_betas):
+        betas = (torch.randn(6, n_betas, generator=g, dtype=torch.float64) * 0.6).requires_grad_()
+        r = rot.clone().requires_grad_()
+        fast = prior(betas, r, cls)
+        slow = prior.reference_energy(betas, r, cls)
+        torch.testing.assert_close(fast, slow, rtol=1e-12, atol=1e-12)
+        g_fast = torch.autograd.grad(fast.sum(), (betas, r))
+        g_slow = torch.autograd.grad(slow.sum(), (betas, r))
+        for a, b in zip(g_fast, g_slow, strict=True):
+            torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-10)
+    skew = (rot + 0.1 * torch.randn(6, 2, 3, 3, generator=g, dtype=torch.float64))[:2]
+    b2 = betas[:2].detach().clone().requires_grad_()
+    c2 = None if cls is None else cls[:2]
+    assert torch.autograd.gradcheck(
+        lambda b, r: prior(b, r, c2), (b2, skew.requires_grad_()), eps=1e-6, atol=1e-6
+    )
+
+
 def test_official_smal_frames_give_the_same_energy(model, prior, tmp_path):
     written = write_official_like("smal", tmp_path / "my_smpl_00781_4_all.pkl")
     off = BodyModel(load_model(str(written.path)), torch.float64)

@@ -76,6 +76,29 @@ def test_pose_prior_gradcheck():
     assert torch.autograd.gradcheck(lambda q: p(q, energy="mahalanobis"), (pose,))
 
 
+def test_closed_form_nll_equals_autograd_with_padding_components():
+    """The pose prior's energy (GaussianBank.first_class_nll, a hand-written gradient) equals
+    class_nll's value and autograd gradient, and never picks a padding (weight 0) component
+    even where its mean is the nearest."""
+    from priors.gaussian import GaussianBank
+
+    rng = np.random.default_rng(4)
+    means = rng.normal(size=(2, 4, 6)) * 0.3
+    covs = np.stack([[_spd(6, rng) for _ in range(4)] for _ in range(2)])
+    weights = np.array([[0.3, 0.0, 0.5, 0.2], [0.25, 0.25, 0.25, 0.25]])
+    bank = GaussianBank(means, covs, weights, dtype=torch.float64)
+    x = torch.tensor(rng.normal(size=(7, 6)) * 0.3, requires_grad=True)
+    x_pad = torch.tensor(means[0, 1:2], requires_grad=True)  # on the padding mean
+    for pts in (x, x_pad):
+        fast, slow = bank.first_class_nll(pts), bank.class_nll(pts)[:, 0]
+        assert torch.isfinite(fast).all()
+        torch.testing.assert_close(fast, slow, rtol=1e-12, atol=1e-12)
+        (g_fast,) = torch.autograd.grad(fast.sum(), pts)
+        (g_slow,) = torch.autograd.grad(slow.sum(), pts)
+        torch.testing.assert_close(g_fast, g_slow, rtol=1e-10, atol=1e-10)
+    assert torch.autograd.gradcheck(bank.first_class_nll, (x,))
+
+
 def test_rotated_prior_matches_conjugated_rotations():
     rng = np.random.default_rng(2)
     p = GaussianPosePrior(rng.normal(size=6) * 0.2, _spd(6, rng), [0, 1], dtype=torch.float64)
