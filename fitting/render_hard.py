@@ -25,6 +25,7 @@ hard coverage from the mesh's contour.
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Iterator, Sequence
 
 import numpy as np
@@ -59,8 +60,27 @@ def _check_inputs(verts_px: torch.Tensor, faces: torch.Tensor) -> None:
         raise ValueError(f"faces must be (F, 3), got {tuple(faces.shape)}")
     if faces.dtype not in (torch.int32, torch.int64):
         raise TypeError(f"faces must be an integer tensor, got {faces.dtype}")
-    if faces.numel() and (int(faces.min()) < 0 or int(faces.max()) >= verts_px.shape[1]):
-        raise ValueError("faces index vertices outside [0, V)")
+    if faces.numel():
+        lo, hi = _face_index_range(faces)
+        if lo < 0 or hi >= verts_px.shape[1]:
+            raise ValueError("faces index vertices outside [0, V)")
+
+
+#: (weak reference to a faces tensor, its version counter, its smallest and largest index)
+_LAST_FACE_RANGE: tuple = (None, -1, 0, 0)
+
+
+def _face_index_range(faces: torch.Tensor) -> tuple[int, int]:
+    """The smallest and largest vertex index of ``faces``; the same tensor object, unmodified
+    since the last call, is not scanned again (a fit renders the same faces every
+    iteration)."""
+    global _LAST_FACE_RANGE
+    ref, version, lo, hi = _LAST_FACE_RANGE
+    if ref is not None and ref() is faces and faces._version == version:
+        return lo, hi
+    lo, hi = int(faces.min()), int(faces.max())
+    _LAST_FACE_RANGE = (weakref.ref(faces), faces._version, lo, hi)
+    return lo, hi
 
 
 def _face_mask(

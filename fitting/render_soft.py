@@ -46,9 +46,11 @@ that does not overlap the band gives no signal: start from an overlapping pose o
 from __future__ import annotations
 
 import math
+import weakref
 from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import torch
 
@@ -74,6 +76,9 @@ __all__ = [
 _PROBE_OFFSETS = (0.5, 1.0, 1.5)
 #: Target length (pixels) of the pieces a contour edge is cut into for the outline test.
 _PIECE_LEN = 1.0
+#: Margin (pixels) inside the clipping rectangle within which :func:`_clip_params` takes a
+#: segment as unclipped without dividing (far above float64 rounding of pixel coordinates).
+_CLIP_MARGIN = 1e-6
 
 
 @dataclass(frozen=True)
@@ -94,6 +99,19 @@ class EdgeTopology:
     opposite: torch.Tensor
     edge_faces: torch.Tensor
     edge_dir: torch.Tensor
+
+    @cached_property
+    def faces_or_zero(self) -> torch.Tensor:
+        """(E, 2) ``edge_faces`` with absent faces (-1) read as face 0 (their ``edge_dir`` 0
+        cancels what is read there)."""
+        return self.edge_faces.clamp_min(0)
+
+    def edge_dir_as(self, dtype: torch.dtype) -> torch.Tensor:
+        """(E, 2) ``edge_dir`` in a floating dtype (computed once per dtype)."""
+        cache = self.__dict__.setdefault("_edge_dir_as", {})
+        if dtype not in cache:
+            cache[dtype] = self.edge_dir.to(dtype)
+        return cache[dtype]
 
 
 def build_edge_topology(faces: torch.Tensor) -> EdgeTopology:
@@ -153,7 +171,23 @@ def _topology_to(topo: EdgeTopology, device: torch.device) -> EdgeTopology:
 
 
 def _cached_topology(faces: torch.Tensor) -> EdgeTopology:
-    """:func:`build_edge_topology`, memoised on the content of ``faces`` (small LRU cache)."""
+    """:func:`build_edge_topology`, memoised on the content of ``faces`` (small LRU cache);
+    the same tensor object, unmodified since, skips even the content hash."""
+    global _LAST_TOPOLOGY
+    ref, version, topo = _LAST_TOPOLOGY
+    if ref is not None and ref() is faces and faces._version == version:
+        return topo
+    topo = _content_topology(faces)
+    _LAST_TOPOLOGY = (weakref.ref(faces), faces._version, topo)
+    return topo
+
+
+#: (weak reference to the faces tensor, its version counter, its topology) of the last call
+_LAST_TOPOLOGY: tuple = (None, -1, None)
+
+
+def _content_topology(faces: torch.Tensor) -> EdgeTopology:
+    """:func:`build_edge_topology` memoised on the content of ``faces``."""
     f = faces.detach().to(device="cpu", dtype=torch.int64).contiguous()
     raw = f.numpy().tobytes()
     key = (tuple(f.shape), hash(raw))
@@ -183,9 +217,20 @@ def _clip_params(
     ymin: float,
     ymax: float,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Liang-Barsky: parameter range [t0, t1] of ``a + t d``, t in [0, 1], inside the rectangle."""
+    """Liang-Barsky: parameter range [t0, t1] of ``a + t d``, t in [0, 1], inside the rectangle.
+
+    When every segment lies inside the rectangle shrunk by :data:`_CLIP_MARGIN` (the usual
+    case: a body within its crop), the answer is [0, 1] for all of them, and the four clipping
+    passes are skipped (each pass would give exactly that: ``r <= 0`` where ``p < 0`` and
+    ``r >= 1`` where ``p > 0``)."""
     t0 = torch.zeros_like(ax)
     t1 = torch.ones_like(ax)
+    lo_x, hi_x = torch.minimum(ax, ax + dx), torch.maximum(ax, ax + dx)
+    lo_y, hi_y = torch.minimum(ay, ay + dy), torch.maximum(ay, ay + dy)
+    m = _CLIP_MARGIN
+    inside = (lo_x.min() >= xmin + m) & (hi_x.max() <= xmax - m)
+    if bool(inside & (lo_y.min() >= ymin + m) & (hi_y.max() <= ymax - m)):
+        return t0, t1
     for p, q in ((-dx, ax - xmin), (dx, xmax - ax), (-dy, ay - ymin), (dy, ymax - ay)):
         par = p == 0
         r = q / torch.where(par, torch.ones_like(p), p)
@@ -248,10 +293,11 @@ def _winding_coverage(
         raise ValueError("too many faces for the packed winding-number buffer")
     layer = torch.where(area > 0, 1.0, torch.where(area < 0, float(1 << 26), 0.0))
     layer = torch.where(face_ok, layer, 0.0)
-    fac = topo.edge_faces.clamp_min(0)
-    d0 = topo.edge_dir[:, 0].to(torch.float64)  # 0 where absent
-    d1 = topo.edge_dir[:, 1].to(torch.float64)
-    weight = d0 * layer.index_select(1, fac[:, 0]) + d1 * layer.index_select(1, fac[:, 1])
+    fac = topo.faces_or_zero
+    edir = topo.edge_dir_as(torch.float64)  # 0 where absent
+    weight = edir[:, 0] * layer.index_select(1, fac[:, 0]) + edir[:, 1] * layer.index_select(
+        1, fac[:, 1]
+    )
     bi, ei = torch.nonzero(weight != 0, as_tuple=True)
     wt = weight[bi, ei]
     vflat = v.reshape(-1, 2)
@@ -311,16 +357,10 @@ def _outline_segments(
     empty_f = torch.zeros(0, dtype=torch.float64, device=v.device)
     if n_edges == 0:
         return empty_l, empty_l, empty_f, empty_f
-    has2 = topo.opposite[:, 1] >= 0
-    fac = topo.edge_faces.clamp_min(0)
-    sides = []
-    for k in range(2):
-        s = torch.sign(area.index_select(1, fac[:, k])) * topo.edge_dir[:, k].to(area.dtype)
-        ok = face_ok.index_select(1, fac[:, k])
-        if k == 1:
-            ok = ok & has2
-        sides.append(torch.where(ok, s, torch.zeros_like(s)))
-    s1, s2 = sides
+    fac = topo.faces_or_zero
+    edir = topo.edge_dir_as(area.dtype)  # 0 where a face is absent
+    sgn = torch.where(face_ok, torch.sign(area), 0.0)  # (B, F), 0 for faces not taking part
+    s1, s2 = (sgn.index_select(1, fac[:, k]) * edir[:, k] for k in range(2))
     # (an edge of zero length has only faces of zero area next to it: s1 = s2 = 0)
     contour = (s1 * s2 >= 0) & ((s1 != 0) | (s2 != 0))
     bi, ei = torch.nonzero(contour, as_tuple=True)
@@ -432,8 +472,10 @@ def _prepare(
     topo = topology if topology is not None else _cached_topology(faces)
     topo = _topology_to(topo, dev)
     v = verts_px.detach().to(torch.float64)
-    vfin = torch.isfinite(v).all(-1)
     face_ok = _face_mask(face_mask, bsz, n_faces, dev)
+    vfin = torch.isfinite(v).all(-1)
+    if bool(vfin.all()):  # the usual case: nothing to disable
+        return v, faces, face_ok, topo
     if n_faces:
         face_ok = face_ok & vfin.index_select(1, faces.reshape(-1)).reshape(bsz, n_faces, 3).all(-1)
     v = torch.where(vfin[..., None], v, 0.0)

@@ -212,9 +212,13 @@ def _beyond_touched_borders(
     return known, away
 
 
-def _face_mask(depth: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
-    """(B,F) faces with all vertices in front of the camera."""
-    return (depth[:, faces] > 1e-3).all(-1)
+def _face_mask(depth: torch.Tensor, faces: torch.Tensor) -> torch.Tensor | None:
+    """(B,F) faces with all vertices in front of the camera; None (every face) when every
+    vertex is (the usual case, without gathering the faces' depths)."""
+    front = depth > 1e-3
+    if bool(front.all()):
+        return None
+    return front[:, faces].all(-1)
 
 
 def silhouette_term(
@@ -281,7 +285,7 @@ def nearest_vertex_in_grid(
         _, labels = cv2.distanceTransformWithLabels(
             (owner < 0).astype(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL
         )
-        zy, zx = np.nonzero(owner >= 0)
+        zy, zx = vi[i, ids, 1], vi[i, ids, 0]  # the occupied pixels (some more than once)
         vertex_of_label = np.zeros(int(labels.max()) + 1, dtype=np.int64)
         vertex_of_label[labels[zy, zx]] = owner[zy, zx]
         out[i] = vertex_of_label[labels[pi[i, :, 1], pi[i, :, 0]]]

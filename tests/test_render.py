@@ -335,6 +335,27 @@ def test_degenerate_and_nonfinite_vertices():
     assert torch.equal(s >= 0.5, coverage_mask_triangles(vpx, faces, (size, size), face_mask=ok))
 
 
+def test_same_faces_tensor_changed_in_place_is_seen():
+    """A fit renders the same faces tensor every iteration, so its index range and edge
+    topology are remembered for that tensor; an in-place change must still be seen (a stale
+    topology would render the old mesh, a stale range would let a bad index through)."""
+    mesh = trimesh.creation.icosphere(subdivisions=2)
+    size = 32
+    _, vpx, _, faces = _view(mesh, size)
+    faces = faces.clone()
+    before = soft_silhouette(vpx, faces, (size, size))
+    half = faces.shape[0] // 2
+    faces[half:] = faces[:1]  # in place: half of the sphere's faces become copies of one
+    after = soft_silhouette(vpx, faces, (size, size))
+    assert not torch.equal(after, before)
+    bad = faces.clone()
+    soft_silhouette(vpx, bad, (size, size))
+    bad[0, 0] = vpx.shape[1]  # in place: an index past the last vertex
+    with pytest.raises(ValueError, match="outside"):
+        soft_silhouette(vpx, bad, (size, size))
+    assert torch.equal(after, soft_silhouette(vpx, faces.clone(), (size, size)))
+
+
 def test_random_soups_winding_coverage():
     """Inconsistently wound, non-manifold triangle soups with masks: the contour-only coverage
     (winding numbers) equals per-triangle coverage."""
