@@ -229,6 +229,8 @@ class _MatrixLimitEnergy(torch.autograd.Function):
         rc = m01 * m01 + m00 * m00
         gb = torch.where(inside, g[..., 1] / torch.sqrt(1.0 - s * s), torch.zeros_like(s))
         zero = torch.zeros_like(m00)
+        # v (and so dm) takes the bounds' dtype where it differs, as in the autograd reference;
+        # the gradient goes back in the rotations' dtype
         dm = torch.stack(
             [
                 g[..., 2] * m01 / rc, -g[..., 2] * m00 / rc, gb,
@@ -236,7 +238,7 @@ class _MatrixLimitEnergy(torch.autograd.Function):
                 zero, zero, g[..., 0] * m12 / ra,
             ],
             dim=-1,
-        ).view(m.shape)  # fmt: skip
+        ).view(m.shape).to(m.dtype)  # fmt: skip
         ctx.save_for_backward(f @ dm @ f.transpose(-1, -2))
         return (v * v).sum((-1, -2))
 

@@ -235,3 +235,12 @@ def test_closed_form_matrix_limit_gradient_equals_autograd(builtin):
     torch.testing.assert_close(g_fast, g_slow, rtol=1e-10, atol=1e-10)
     skew = (rot.detach() + 0.05 * torch.randn(rot.shape, generator=gen, dtype=torch.float64))[:2]
     assert torch.autograd.gradcheck(lim.energy_from_matrices, (skew.requires_grad_(),))
+    # float32 rotations against float64 bounds (a bench's mix): the reference's promotions
+    r32 = rot.detach().float().requires_grad_(True)
+    fast, slow = lim.energy_from_matrices(r32), lim.reference_energy_from_matrices(r32)
+    assert fast.dtype == slow.dtype
+    torch.testing.assert_close(fast, slow)
+    (g_fast,) = torch.autograd.grad(fast.sum(), r32)
+    (g_slow,) = torch.autograd.grad(slow.sum(), r32)
+    assert g_fast.dtype == torch.float32
+    torch.testing.assert_close(g_fast, g_slow, rtol=1e-4, atol=1e-4)
