@@ -20,6 +20,11 @@ abduction has axis-angle components (119, 0, 12) deg, so a 5 deg abduction box w
 (the joint coordinate system of clinical gait analysis), the angles are exactly (120, 5, 0):
 the flexion range and a few degrees of abduction are limits on what a goniometer measures.
 The decomposition is singular only at ``|b| = 90 deg``, far outside every range here.
+
+The fitter charges the penalty every iteration from the rotation matrices it has
+(:meth:`AnatomicalJointLimits.energy_from_matrices`), with the gradient in closed form
+(``_MatrixLimitEnergy``); :meth:`AnatomicalJointLimits.reference_energy_from_matrices` is the
+same energy by autograd, which the tests hold it to.
 """
 
 from __future__ import annotations

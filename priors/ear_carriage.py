@@ -29,6 +29,11 @@ tips of the StanfordExtra-24 layout) and the ears' local rotations, so the prior
 on the built-in quadruped and on official SMAL files whatever their native rest frame, and it
 follows the shape: a shape whose ears already hang pays nothing to keep them there.
 
+The fitter evaluates it every silhouette iteration, so :meth:`EarCarriagePrior.forward` computes
+the energy and its gradient (to the betas and the ear rotations) in closed form in one pass
+(``_EarEnergy``); :meth:`EarCarriagePrior.reference_energy` is the same energy by autograd, which
+the tests hold it to.
+
 Where the numbers come from
 ---------------------------
 - Mean directions: the generator's pendant (beagle, dachshund), pricked (German shepherd,

@@ -12,6 +12,9 @@ precision is ``W^T W``) and the log normaliser, so every energy is one matmul:
   the mixture NLL that keeps the weight and log-determinant constants, so the closest component
   in the likelihood sense (not the Euclidean one) wins.
 
+A pose prior's energy is evaluated every fit iteration: :meth:`GaussianBank.first_class_nll`
+gives class 0's max-mixture NLL with its gradient ``W_k^T W_k (x - mu_k)`` in closed form.
+
 Shapes: ``B`` batch, ``C`` classes, ``K`` components, ``D`` variables. Covariances are given in
 float64 numpy and factorised there; buffers take the module's dtype (``.to(torch.float64)``
 for gradcheck).
