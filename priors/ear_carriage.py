@@ -66,6 +66,12 @@ stages only, and names every fit's nearest carriage in ``FitQuality.ear_carriage
   the ear joints' ranges do not allow. Setting the ears straight to each carriage's mean and
   scoring those by the silhouette (tried) did not recover them either: the erect one broke
   the ears' joint limits and the mask's ear regions are a few pixels of the crop.
+- Tried and not kept: a drop carriage hanging along the camera's down (the head's world
+  rotation detached, so that a lowered head carries pendant ears forward). On the 12 dogs it
+  was neutral in float32 (held-out PCK median 0.708 either way) and worse in float64 (0.708
+  against 0.729); the Weimaraner whose ears it was meant for is fitted with its head turned
+  away from the camera, which no ear carriage mends. Detaching the betas from the ear energy
+  was worse too (float64 0.681-0.701): the shape's ear vectors follow the prior.
 """
 
 from __future__ import annotations
