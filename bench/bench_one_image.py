@@ -1,14 +1,15 @@
 """CPU time of one-image fits: the figure the issues' speed targets are stated in.
 
 Usage:
-    python bench/bench_one_image.py [--repeats 8] [--cases human_kp,quad_kpsil,quad_kp]
-        [--label main]
+    python bench/bench_one_image.py [--repeats 8] [--passes 3]
+        [--cases human_kp,quad_kpsil,quad_kp] [--label main]
 
 Cases: ``human_kp`` (built-in human, COCO-17 keypoints only), ``quad_kpsil`` (built-in
 quadruped, StanfordExtra-24 keypoints and mask), ``quad_kp`` (the same, keypoints only); each
 fits ``--repeats`` different synthetic images (``fitting.synthetic.make_synthetic`` seeds 8,
-9, ...) one at a time with fit.py's default priors, after one warm-up fit, and reports the
-best and median CPU seconds (``time.process_time``; one torch thread).
+9, ...) one at a time with fit.py's default priors, after one warm-up fit, ``--passes`` times
+over (each image's time is the least of its fits), and reports the best, median and total CPU
+seconds over the images (``time.process_time``; one torch thread).
 
 This machine is shared: the same fit's time moves by up to 70% between minutes, so compare
 two trees only when run at the same time, each pinned to its own core, and swap the cores
@@ -93,9 +94,9 @@ def main() -> None:
     ap.add_argument(
         "--passes",
         type=int,
-        default=1,
+        default=3,
         help="fits of each image; its time is the least of them (noise on this machine only "
-        "ever adds time, so 3 passes give figures that repeat to a few per cent)",
+        "ever adds time; 1 gives the figures of the results before 2026-12-24 10:00)",
     )
     args = ap.parse_args()
     torch.set_num_threads(1)
