@@ -8,10 +8,12 @@ Modules:
   :mod:`priors.flow_train` trains it;
 - :mod:`priors.build_mocap` — pose priors (mixture or flow) from retargeted motion capture;
 - :mod:`priors.ear_carriage` — a census-weighted erect / drop / semi mixture over the ears'
-  directions in the head frame (opt-in in the fitter);
+  directions in the head frame (the quadrupeds' default in the silhouette stages);
 - :mod:`priors.joint_limits` — squared-hinge joint-limit penalties (SMAL and SMPL tables);
   :mod:`priors.anatomical_limits` / :mod:`priors.anatomy` — the quadrupeds' default: canine
   goniometry on joint-coordinate angles of the SMAL-35 tree;
+- :mod:`priors.closed_form` — the guard of the per-iteration energies' closed-form gradients
+  (no second derivative through them);
 - :mod:`priors.io` — the ``.npz`` prior format, official SMAL loaders, shipped defaults;
 - :mod:`priors.estimate` — Ledoit–Wolf shrinkage, eigenvalue floor, trimming, EM (numpy);
 - :mod:`priors.build` / :mod:`priors.register` — shape-prior builders from tables, meshes and

@@ -55,6 +55,7 @@ from priors.anatomy import (
     SPINE_NECK_END,
     SPINE_TORSION_PER_JOINT_DEG,
 )
+from priors.closed_form import first_order_only
 from priors.pose import pose_to_axis_angle
 
 __all__ = [
@@ -249,6 +250,10 @@ class _MatrixLimitEnergy(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, grad):  # noqa: D102
+        first_order_only(
+            "AnatomicalJointLimits.energy_from_matrices",
+            "AnatomicalJointLimits.reference_energy_from_matrices",
+        )
         (g,) = ctx.saved_tensors
         return grad[:, None, None, None] * g, None
 

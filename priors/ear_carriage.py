@@ -84,6 +84,7 @@ import numpy as np
 import torch
 
 from bodymodels.model import BodyModel
+from priors.closed_form import first_order_only
 
 __all__ = [
     "CARRIAGES",
@@ -429,6 +430,7 @@ class _EarEnergy(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, grad):  # noqa: D102
+        first_order_only("EarCarriagePrior.forward", "EarCarriagePrior.reference_energy")
         d_betas, d_rot = ctx.saved_tensors
         return grad[:, None] * d_betas, grad[:, None, None, None] * d_rot, None, None
 

@@ -28,6 +28,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from priors.closed_form import first_order_only
+
 __all__ = ["GaussianBank", "factorise_covariances"]
 
 
@@ -223,5 +225,6 @@ class _FirstClassNLL(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, grad):  # noqa: D102
+        first_order_only("GaussianBank.first_class_nll", "GaussianBank.class_nll")
         (g,) = ctx.saved_tensors
         return grad[:, None] * g, None

@@ -267,3 +267,32 @@ def test_the_fitter_charges_the_carriage_only_where_it_fits_the_silhouette():
     assert all(math.isfinite(q.ear_energy) for q in m_on.quality)
     summary = plausibility_summary([{"quality": q.__dict__} for q in res_off.quality])
     assert summary["ear_carriage"] == {"drop": 2}
+
+
+def test_closed_form_priors_refuse_a_second_derivative(model, prior):
+    """The closed-form gradients are constants to autograd: asking for a graph through them
+    (create_graph=True) raises instead of silently dropping the curvature; the reference
+    energies differentiate twice."""
+    from fitting.defaults import default_priors
+    from priors.gaussian import GaussianBank
+
+    g = torch.Generator().manual_seed(2)
+    _, lim = default_priors(model)
+    lim = lim.double()
+    aa = torch.randn(2, model.num_joints, 3, generator=g, dtype=torch.float64) * 0.8
+    rot = axis_angle_to_matrix(aa).requires_grad_(True)
+    betas = torch.zeros(2, model.num_betas, dtype=torch.float64, requires_grad=True)
+    ears = rot[:, list(prior.ear_joints)]
+    bank = GaussianBank(np.zeros((1, 2, 3)), np.stack([np.eye(3)] * 2)[None], dtype=torch.float64)
+    x = torch.randn(2, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    cases = [
+        (lambda: lim.energy_from_matrices(rot), lambda: lim.reference_energy_from_matrices(rot)),
+        (lambda: prior(betas, ears), lambda: prior.reference_energy(betas, ears)),
+        (lambda: bank.first_class_nll(x), lambda: bank.class_nll(x)[:, 0]),
+    ]
+    for fast, slow in cases:
+        inputs = [t for t in (rot, betas, x) if t.requires_grad]
+        with pytest.raises(RuntimeError, match="no second derivative"):
+            torch.autograd.grad(fast().sum(), inputs, create_graph=True, allow_unused=True)
+        grads = torch.autograd.grad(slow().sum(), inputs, create_graph=True, allow_unused=True)
+        assert any(gr is not None and gr.requires_grad for gr in grads)
