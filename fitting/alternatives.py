@@ -38,6 +38,7 @@ __all__ = [
     "Posture",
     "choose_greedy",
     "default_postures",
+    "posture_classes",
     "global_rotations",
     "limb_chains",
     "limb_flip_candidates",
@@ -53,6 +54,11 @@ log = logging.getLogger(__name__)
 #: Posture clusters of ``priors.postures.posture_clusters`` started beside the yaw hypotheses
 #: by default ("stand" is left out: the yaw hypotheses start from the rest pose, standing).
 DEFAULT_POSTURES = ("sit", "lie", "lie_lateral")
+#: Posture-library entries also started by default (``ClassSettings.head_turn_starts``):
+#: standing with the head turned 55 deg to either side (neck 35 + head 20), as a dog looks
+#: back at the camera. They count as the stand posture when postures compete
+#: (:func:`posture_classes`).
+HEAD_TURN_STARTS = ("stand_head_left", "stand_head_right")
 
 #: Bone types a limb flip can act on: the upper (first) or lower (second) bone of a chain.
 LIMB_BONES = ("upper_arm", "forearm", "thigh", "shin")
@@ -102,19 +108,35 @@ class Posture:
     pose: torch.Tensor
 
 
-def default_postures(model: BodyModel, family: str = "dog") -> list[Posture]:
+def default_postures(
+    model: BodyModel, family: str = "dog", head_turns: bool = True
+) -> list[Posture]:
     """The default posture starts of ``model``: for quadrupeds of the SMAL tree the
-    :data:`DEFAULT_POSTURES` clusters of ``priors.postures.posture_clusters`` (in the model's
-    joint frames); none for other bodies, or where ``priors.postures`` is
-    not installed."""
+    :data:`DEFAULT_POSTURES` clusters of ``priors.postures.posture_clusters`` and, with
+    ``head_turns``, the :data:`HEAD_TURN_STARTS` library entries (named ``"stand"``), in the
+    model's joint frames; none for other bodies, or where ``priors.postures`` is not
+    installed."""
     if model.body_class != "quadruped" or model.kind != "smal":
         return []
     try:
-        from priors.postures import posture_clusters
+        from priors.postures import library_postures, posture_clusters
     except ModuleNotFoundError as exc:  # the posture library ships with priors.postures
         log.info("no posture starts: %s", exc)
         return []
-    return [p for p in posture_clusters(model, family) if p.name in DEFAULT_POSTURES]
+    out = [p for p in posture_clusters(model, family) if p.name in DEFAULT_POSTURES]
+    if head_turns:
+        out += library_postures(model, HEAD_TURN_STARTS, family)
+    return out
+
+
+def posture_classes(postures: Sequence, rest: str = "stand") -> torch.Tensor:
+    """(P+1,) long: the posture class of start group 0 (the yaw hypotheses, from the rest
+    pose: ``rest``) and of each posture start (groups 1..P). Starts of one name share a class,
+    so head-turned stand starts compete as the stand posture: the winner and the runner-up
+    (:func:`posture_exclusion`, :func:`posture_runner_up`) are different postures."""
+    names = [rest, *(p.name for p in postures)]
+    first = {n: i for i, n in reversed(list(enumerate(names)))}
+    return torch.tensor([first[n] for n in names], dtype=torch.long)
 
 
 def limb_chains(model: BodyModel, bones: Sequence[str]) -> list[LimbChain]:

@@ -327,6 +327,19 @@ class ClassSettings:
             "one-image keypoint+silhouette fit (1 yaw per posture: the same time)"
         },
     )
+    head_turn_starts: bool = field(
+        default=True,
+        metadata={
+            "help": "with posture starts: also start standing with the head turned 55 deg to "
+            "either side (the posture library's stand_head_left / stand_head_right; they "
+            "compete as the stand posture). Measured (off -> on): the 12 StanfordExtra sample "
+            "dogs at batch sizes 1/4/6/16 held-out PCK@0.15 0.681 / 0.694 / 0.736 -> 0.736 at "
+            "every batch size (IoU 0.855-0.859 -> 0.857-0.862; a Weimaraner's raised docked "
+            "tail 4.5 -> 0.35 thresholds); realistic bench (bench_quadruped_real.py, seed 0) "
+            "PA-MPVPE 1.59 -> 1.61%, posture 100% both; the selection stage fits 18 problems "
+            "instead of 14"
+        },
+    )
 
 
 def _human_settings() -> ClassSettings:

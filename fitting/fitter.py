@@ -56,6 +56,7 @@ from bodymodels.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from fitting.alternatives import (
     default_postures,
     limb_chains,
+    posture_classes,
     posture_exclusion,
     posture_runner_up,
     posture_starts,
@@ -149,8 +150,10 @@ class BodyFitter(FitterStages):
             ``priors.postures.posture_clusters(model)``) tried beside the yaw hypotheses, each
             at every yaw, keeping its ``ClassSettings.posture_yaws`` best yaws after the rigid
             stage; None: :func:`fitting.alternatives.default_postures` (sit, lie and lateral
-            lying for SMAL-tree quadrupeds, none for humans); ``()``: the yaw hypotheses only.
-            The winning start's name is recorded in ``FitQuality.posture``.
+            lying, and with ``ClassSettings.head_turn_starts`` standing with the head turned
+            to either side, for SMAL-tree quadrupeds; none for humans); ``()``: the yaw
+            hypotheses only. The winning start's name is recorded in ``FitQuality.posture``;
+            starts of one name compete as one posture (``posture_classes``).
         exemplars: human motion-capture exemplar starts (:mod:`fitting.exemplar_starts`);
             None: the shipped default.
         ear_prior: a ``priors.ear_carriage.EarCarriagePrior`` of ``model`` charged instead of
@@ -202,7 +205,11 @@ class BodyFitter(FitterStages):
         self._limit_weight = self.config.weights.joint_limits if lw is None else lw
         sw = self._class_cfg.shape_prior
         self._shape_weight = self.config.weights.shape_prior if sw is None else sw
-        self.postures = list(default_postures(model) if postures is None else postures)
+        if postures is None:
+            postures = default_postures(model, head_turns=self._class_cfg.head_turn_starts)
+        self.postures = list(postures)
+        #: (P+1,) the posture class of each start group (head-turned stands are stands)
+        self._posture_class = posture_classes(self.postures, REST_POSTURE)
         self._flip_bones = tuple(self._class_cfg.limb_flips)
         self._limb_chains = limb_chains(model, self._flip_bones)
         stage = self._class_cfg.limb_flip_stage
@@ -629,9 +636,10 @@ class BodyFitter(FitterStages):
             mask_e = None
             if grid is not None:
                 mask_e = self._rows_mask_energy(st, tg, grid, grid_of, nh).reshape(nb, nh)
+            classes = self._posture_class[group][start_of]  # (nb,nh) posture of each problem
             if self._class_cfg.posture_runner_up:
-                runner_up = posture_runner_up(e, mask_e, group[start_of])
-            e = e + posture_exclusion(e, mask_e, group[start_of])
+                runner_up = posture_runner_up(e, mask_e, classes)
+            e = e + posture_exclusion(e, mask_e, classes)
             keep = max(1, min(keep, int(torch.isfinite(e).sum(-1).min())))
         top = e.topk(keep, dim=-1, largest=False).indices  # (nb,keep)
         if runner_up is not None:  # the runner-up posture's best (or, lacking one, the best)

@@ -205,6 +205,23 @@ def posture_clusters(model, family: str = "dog") -> list[Posture]:
     return out
 
 
+def library_postures(model, names: tuple[str, ...], family: str = "dog") -> list[Posture]:
+    """Entries ``names`` of the posture library (:mod:`priors.posture_library`) for ``model`` (a
+    SMAL-tree ``BodyModel`` or ``BodyModelData``), as :class:`Posture` starts named by their
+    cluster (``stand_head_left`` -> ``"stand"``); the dog's entry where ``family`` has none."""
+    from priors.posture_library import representative
+
+    names_j = tuple(getattr(model, "joint_names", SMAL_JOINT_NAMES))
+    if getattr(model, "kind", "smal") != "smal" or names_j != SMAL_JOINT_NAMES[: len(names_j)]:
+        raise ValueError(f"library postures need a SMAL-tree model; got joints {names_j[:4]}...")
+    out = []
+    for name in names:
+        entry = representative(name, family)
+        pose = to_model_frames(anatomical_pose(entry.angles, names_j), model)
+        out.append(Posture(cluster_of(name), root_rotation(**entry.root), pose))
+    return out
+
+
 def cluster_of(name: str) -> str:
     """The cluster (``stand``/``sit``/``lie``/``lie_lateral``/...) a library entry belongs to."""
     from priors.posture_library import LIBRARY_CLUSTER

@@ -279,11 +279,50 @@ def test_default_postures_only_for_smal_quadrupeds():
     assert default_postures(human) == [] and BodyFitter(human).postures == []
     quad = BodyModel(load_model("builtin_quadruped"), torch.float32)
     got = default_postures(quad)
-    assert all(p.name in DEFAULT_POSTURES for p in got)
+    assert [p.name for p in got] == [*DEFAULT_POSTURES, "stand", "stand"]  # + head turns
+    assert [p.name for p in default_postures(quad, head_turns=False)] == list(DEFAULT_POSTURES)
     for p in got:
         assert tuple(torch.as_tensor(p.pose).shape) == (quad.num_joints, 3)
     assert [p.name for p in BodyFitter(quad).postures] == [p.name for p in got]
     assert BodyFitter(quad, postures=()).postures == []
+    cfg = FitConfig()
+    cfg.quadruped = dataclasses.replace(cfg.quadruped, head_turn_starts=False)
+    assert len(BodyFitter(quad, cfg).postures) == len(DEFAULT_POSTURES)
+
+
+def test_head_turn_starts_turn_the_head_and_compete_as_the_stand_posture():
+    """The head-turned stand starts bend the neck and head to either side by the library's
+    35 + 20 deg (inside the anatomical ranges, mostly lateral bending read back in the neck's
+    joint frame), with the rest of the body at rest; they share the stand posture's class, so
+    the posture that goes on and the runner-up are two different postures, never two
+    stands."""
+    from fitting.alternatives import default_postures, posture_classes, posture_runner_up
+    from priors.anatomical_limits import AnatomicalJointLimits
+
+    quad = BodyModel(load_model("builtin_quadruped"), torch.float64)
+    _, limits = default_priors(quad)
+    assert isinstance(limits, AnatomicalJointLimits)
+    limits = limits.double()
+    starts = default_postures(quad)
+    left, right = starts[-2:]
+    names = quad.joint_names
+    for p, sign in ((left, 1.0), (right, -1.0)):
+        pose = torch.as_tensor(p.pose, dtype=torch.float64)[None]
+        t = torch.rad2deg(limits.angles(pose))[0]
+        assert float(limits(pose)) == 0.0  # inside every range
+        turn = torch.rad2deg(pose[0].norm(dim=-1))  # rotation angle of each joint
+        assert abs(float(turn[names.index("Neck")]) - 35.0) < 1e-6
+        assert abs(float(turn[names.index("Head")]) - 20.0) < 1e-6
+        assert sign * float(t[names.index("Neck"), 1]) > 20.0  # mostly lateral, to its side
+        moved = torch.nonzero(pose[0].norm(dim=-1) > 1e-9).flatten().tolist()
+        assert {names[j] for j in moved} == {"Neck", "Head"}
+    cls = posture_classes(starts)
+    assert cls.tolist() == [0, 1, 2, 3, 0, 0]
+    # one instance: best a head-left stand (class 0), then a straight stand, then a sit
+    energy = torch.tensor([[0.5, 0.9, 2.0, 3.0, 0.1]])
+    group = torch.tensor([[0, 1, 2, 3, 4]])  # start groups: stand, sit, lie, lateral, head-left
+    assert int(posture_runner_up(energy, None, cls[group])[0]) == 1  # the sit, not a stand
+    assert int(posture_runner_up(energy, None, group)[0]) == 0  # by group: a second stand
 
 
 @pytest.mark.parametrize("refine", [0, 5])
