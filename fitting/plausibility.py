@@ -198,9 +198,10 @@ def plausibility(
         rms = paw_plane_rms(joints[:, paw_idx].cpu())
         for i in range(b):
             out[i]["paw_plane_pct"] = float(100.0 * rms[i] / length[i])
-        if transl is not None:
-            with torch.no_grad():
-                cam = model(betas, pose, transl).joints.cpu()
+        if transl is not None:  # the same joints turned by the global pose, about the root
+            r0 = axis_angle_to_matrix(pose[:, 0].detach().to(joints.dtype))
+            j0 = joints[:, :1]
+            cam = ((joints - j0) @ r0.transpose(1, 2) + j0 + transl[:, None]).cpu()
             elev = ground_elevation_deg(cam[:, paw_idx], cam.mean(1))
             for i in range(b):
                 out[i]["ground_elevation_deg"] = float(elev[i])

@@ -66,20 +66,35 @@ def _check_inputs(verts_px: torch.Tensor, faces: torch.Tensor) -> None:
             raise ValueError("faces index vertices outside [0, V)")
 
 
-#: (weak reference to a faces tensor, its version counter, its smallest and largest index)
-_LAST_FACE_RANGE: tuple = (None, -1, 0, 0)
+class LastTensorCache:
+    """A value computed from one tensor, kept for that same tensor object while it is not
+    modified in place (its version counter unchanged): a fit renders the same faces tensor
+    every iteration. One slot; a weak reference, so the cache never keeps the tensor alive."""
+
+    def __init__(self) -> None:
+        self._slot: tuple = (None, -1, None)
+
+    def get(self, t: torch.Tensor):
+        """The value stored for ``t``, or None."""
+        ref, version, value = self._slot
+        return value if ref is not None and ref() is t and t._version == version else None
+
+    def put(self, t: torch.Tensor, value) -> None:
+        """Store ``value`` for ``t`` (replacing the slot)."""
+        self._slot = (weakref.ref(t), t._version, value)
+
+
+_FACE_RANGE = LastTensorCache()
 
 
 def _face_index_range(faces: torch.Tensor) -> tuple[int, int]:
-    """The smallest and largest vertex index of ``faces``; the same tensor object, unmodified
-    since the last call, is not scanned again (a fit renders the same faces every
-    iteration)."""
-    global _LAST_FACE_RANGE
-    ref, version, lo, hi = _LAST_FACE_RANGE
-    if ref is not None and ref() is faces and faces._version == version:
-        return lo, hi
+    """The smallest and largest vertex index of ``faces`` (scanned once per faces tensor,
+    :class:`LastTensorCache`)."""
+    hit = _FACE_RANGE.get(faces)
+    if hit is not None:
+        return hit
     lo, hi = int(faces.min()), int(faces.max())
-    _LAST_FACE_RANGE = (weakref.ref(faces), faces._version, lo, hi)
+    _FACE_RANGE.put(faces, (lo, hi))
     return lo, hi
 
 

@@ -46,7 +46,6 @@ that does not overlap the band gives no signal: start from an overlapping pose o
 from __future__ import annotations
 
 import math
-import weakref
 from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -56,6 +55,7 @@ import torch
 
 from .render_hard import (
     DEFAULT_MAX_PAIRS,
+    LastTensorCache,
     _box_pairs,
     _check_inputs,
     _face_mask,
@@ -173,17 +173,15 @@ def _topology_to(topo: EdgeTopology, device: torch.device) -> EdgeTopology:
 def _cached_topology(faces: torch.Tensor) -> EdgeTopology:
     """:func:`build_edge_topology`, memoised on the content of ``faces`` (small LRU cache);
     the same tensor object, unmodified since, skips even the content hash."""
-    global _LAST_TOPOLOGY
-    ref, version, topo = _LAST_TOPOLOGY
-    if ref is not None and ref() is faces and faces._version == version:
-        return topo
-    topo = _content_topology(faces)
-    _LAST_TOPOLOGY = (weakref.ref(faces), faces._version, topo)
+    topo = _LAST_TOPOLOGY.get(faces)
+    if topo is None:
+        topo = _content_topology(faces)
+        _LAST_TOPOLOGY.put(faces, topo)
     return topo
 
 
-#: (weak reference to the faces tensor, its version counter, its topology) of the last call
-_LAST_TOPOLOGY: tuple = (None, -1, None)
+#: the topology of the last faces tensor seen
+_LAST_TOPOLOGY = LastTensorCache()
 
 
 def _content_topology(faces: torch.Tensor) -> EdgeTopology:

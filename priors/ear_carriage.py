@@ -79,6 +79,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -276,13 +277,8 @@ class EarCarriagePrior(torch.nn.Module):
         """(B,4,3) the raw vectors (lateral, forward, left / right ear joint -> tip) of shapes
         (B,S') and (B,3,3) the head frame, rows the head's axes (+X left, +Y up, +Z forward)
         in the model's native rest frame."""
-        s = betas.shape[-1]
-        q = torch.addmm(self.vec_template, betas, self.vec_dirs[:, :s].T).view(-1, 4, 3)
-        lat = _normalise(q[:, 0])
-        fw = q[:, 1]
-        fw = _normalise(fw - (fw * lat).sum(-1, keepdim=True) * lat)
-        up = torch.linalg.cross(fw, lat, dim=-1)
-        return q, torch.stack([lat, up, fw], dim=1)
+        f = _head_frame(self, betas)
+        return f.q, f.frame
 
     def directions(self, betas: torch.Tensor, ear_rotations: torch.Tensor) -> torch.Tensor:
         """(B,2,3) unit direction of each ear in the head frame, the right ear mirrored onto
@@ -357,6 +353,33 @@ class EarCarriagePrior(torch.nn.Module):
         return [self.carriage_names[int(k)] for k in score.argmax(-1)]
 
 
+class _HeadFrame(NamedTuple):
+    """The head frame of some shapes and what its gradient needs (:func:`_head_frame`)."""
+
+    q: torch.Tensor  # (B,4,3) lateral q0, forward q1, left / right ear joint -> tip
+    lat: torch.Tensor  # (B,3) q0 / |q0|
+    fw: torch.Tensor  # (B,3) w / |w|, w = q1 - (q1 . lat) lat
+    n0: torch.Tensor  # (B,1) |q0|
+    c1: torch.Tensor  # (B,1) q1 . lat
+    nw: torch.Tensor  # (B,1) |w|
+    frame: torch.Tensor  # (B,3,3) rows lat, fw x lat, fw
+
+
+def _head_frame(prior: EarCarriagePrior, betas: torch.Tensor) -> _HeadFrame:
+    """The raw vectors of shapes (B,S') (linear in the betas) and the head frame built from
+    them (+X left, +Y up, +Z forward, in the model's native rest frame)."""
+    q = torch.addmm(prior.vec_template, betas, prior.vec_dirs[:, : betas.shape[-1]].T)
+    q = q.view(-1, 4, 3)
+    n0 = q[:, 0].norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    lat = q[:, 0] / n0
+    c1 = (q[:, 1] * lat).sum(-1, keepdim=True)
+    w = q[:, 1] - c1 * lat
+    nw = w.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    fw = w / nw
+    frame = torch.stack([lat, torch.linalg.cross(fw, lat, dim=-1), fw], dim=1)
+    return _HeadFrame(q, lat, fw, n0, c1, nw, frame)
+
+
 def _select_class(energy: torch.Tensor, classes: torch.Tensor | None) -> torch.Tensor:
     """(B,) each row's class's energy of (B,C) ``energy`` (-1: the lowest; None: class 0)."""
     if classes is None:
@@ -386,18 +409,9 @@ class _EarEnergy(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, betas, ear_rotations, classes, prior):  # noqa: D102
-        n_betas = betas.shape[-1]
-        dirs = prior.vec_dirs[:, :n_betas]
-        q = torch.addmm(prior.vec_template, betas, dirs.T).view(-1, 4, 3)
-        q0, q1, vectors = q[:, 0], q[:, 1], q[:, 2:]
-        n0 = q0.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-        lat = q0 / n0
-        c1 = (q1 * lat).sum(-1, keepdim=True)
-        w = q1 - c1 * lat
-        nw = w.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-        fw = w / nw
-        up = torch.linalg.cross(fw, lat, dim=-1)
-        frame = torch.stack([lat, up, fw], dim=1)  # (B,3,3)
+        hf = _head_frame(prior, betas)
+        q1, vectors, lat, fw, frame = hf.q[:, 1], hf.q[:, 2:], hf.lat, hf.fw, hf.frame
+        n0, c1, nw = hf.n0, hf.c1, hf.nw
         u = (ear_rotations @ vectors[..., None])[..., 0]  # (B,2,3)
         norm = u.norm(dim=-1, keepdim=True).clamp_min(1e-12)
         d = u / norm
@@ -425,7 +439,7 @@ class _EarEnergy(torch.autograd.Function):
         g_l = g_l - c1 * g_w - lg * q1
         d_q0 = (g_l - lat * (lat * g_l).sum(-1, keepdim=True)) / n0
         d_q = torch.cat([d_q0, d_q1, d_vec.flatten(1)], dim=1)  # (B,12)
-        ctx.save_for_backward(d_q @ dirs, d_rot)
+        ctx.save_for_backward(d_q @ prior.vec_dirs[:, : betas.shape[-1]], d_rot)
         return energy_all.gather(1, cls[:, None])[:, 0]
 
     @staticmethod

@@ -192,17 +192,9 @@ def posture_clusters(model, family: str = "dog") -> list[Posture]:
     "sphinx") and lie_lateral, as authored in :mod:`priors.posture_library` for ``family``
     (``cat``/``dog``/``horse``/``cow``; a family that does not sit, e.g. horse, gets the
     dog's sitting posture too — a hypothesis, not a claim)."""
-    from priors.posture_library import CLUSTERS, representative
+    from priors.posture_library import CLUSTERS
 
-    names = tuple(getattr(model, "joint_names", SMAL_JOINT_NAMES))
-    if getattr(model, "kind", "smal") != "smal" or names != SMAL_JOINT_NAMES[: len(names)]:
-        raise ValueError(f"posture clusters need a SMAL-tree model; got joints {names[:4]}...")
-    out = []
-    for cluster in CLUSTERS:
-        entry = representative(cluster, family)
-        pose = to_model_frames(anatomical_pose(entry.angles, names), model)
-        out.append(Posture(cluster, root_rotation(**entry.root), pose))
-    return out
+    return library_postures(model, CLUSTERS, family)
 
 
 def library_postures(model, names: tuple[str, ...], family: str = "dog") -> list[Posture]:
@@ -213,7 +205,7 @@ def library_postures(model, names: tuple[str, ...], family: str = "dog") -> list
 
     names_j = tuple(getattr(model, "joint_names", SMAL_JOINT_NAMES))
     if getattr(model, "kind", "smal") != "smal" or names_j != SMAL_JOINT_NAMES[: len(names_j)]:
-        raise ValueError(f"library postures need a SMAL-tree model; got joints {names_j[:4]}...")
+        raise ValueError(f"posture starts need a SMAL-tree model; got joints {names_j[:4]}...")
     out = []
     for name in names:
         entry = representative(name, family)
