@@ -12,11 +12,14 @@ from functools import lru_cache
 
 import torch
 
+from bodymodels.closed_form import closed_form_applies
+
 __all__ = [
     "blend_shapes",
     "pose_features",
     "regress_joints",
     "forward_kinematics",
+    "reference_forward_kinematics",
     "kinematic_levels",
     "skin",
     "lbs",
@@ -128,6 +131,11 @@ def forward_kinematics(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Compose local joint rotations along the kinematic tree.
 
+    The values are those of :func:`reference_forward_kinematics` bit for bit; the gradient is
+    computed in closed form (:class:`_ForwardKinematics`, a handful of batched operations
+    instead of an autograd graph over every composition step). Second derivatives
+    (``create_graph=True``) go through the reference by autograd.
+
     Args:
         rotmats: (B,J,3,3) rotation of each joint relative to its parent (joint 0: global).
         rest_joints: (B,J,3) joint locations in the rest pose, metres.
@@ -145,7 +153,46 @@ def forward_kinematics(
             each joint's rigid part (``G_j · G_j(rest)^{-1}``), as used by skinning;
             (B,J,3,4) with ``homogeneous=False``.
     """
-    parents = [int(p) for p in (parents.tolist() if torch.is_tensor(parents) else parents)]
+    parents = _tree_tuple(parents, method)
+    if closed_form_applies(rotmats, rest_joints):
+        world_t, top = _ForwardKinematics.apply(rotmats, rest_joints, parents, method)
+    else:
+        world_t, _, top = _compose(rotmats, rest_joints, parents, method)
+    return world_t, _homogeneous(top) if homogeneous else top
+
+
+def reference_forward_kinematics(
+    rotmats: torch.Tensor,
+    rest_joints: torch.Tensor,
+    parents: list[int] | torch.Tensor,
+    method: str = "auto",
+    homogeneous: bool = True,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`forward_kinematics` differentiated by plain autograd (the reference its closed-form
+    gradient is tested against; arguments and returns as there)."""
+    parents = _tree_tuple(parents, method)
+    world_t, _, top = _compose(rotmats, rest_joints, parents, method)
+    return world_t, _homogeneous(top) if homogeneous else top
+
+
+def _tree_tuple(parents: list[int] | torch.Tensor, method: str) -> tuple[int, ...]:
+    """``parents`` as a tuple of ints, after checking ``method``."""
+    if method not in ("auto", "jump", "levels"):
+        raise ValueError(f"method must be 'auto', 'jump' or 'levels', not {method!r}")
+    return tuple(int(p) for p in (parents.tolist() if torch.is_tensor(parents) else parents))
+
+
+def _homogeneous(top: torch.Tensor) -> torch.Tensor:
+    """(B,J,3,4) -> (B,J,4,4) with the bottom row ``[0, 0, 0, 1]``."""
+    bottom = top.new_tensor([0.0, 0.0, 0.0, 1.0]).expand(*top.shape[:2], 1, 4)
+    return torch.cat([top, bottom], dim=-2)
+
+
+def _compose(
+    rotmats: torch.Tensor, rest_joints: torch.Tensor, parents: tuple[int, ...], method: str
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """World translations (B,J,3), world rotations (B,J,3,3) and the (B,J,3,4) skinning
+    transforms ``[R_w | t_w - R_w j_rest]`` (see :func:`forward_kinematics`)."""
     b, j = rest_joints.shape[:2]
     if method == "auto":
         method = "jump" if b * j <= JUMP_MAX_ELEMENTS else "levels"
@@ -154,29 +201,118 @@ def forward_kinematics(
         eye = torch.eye(3, dtype=rotmats.dtype, device=rotmats.device).expand(b, 1, 3, 3)
         world_r = torch.cat([rotmats, eye], dim=1)
         world_t = torch.cat([rel, rel.new_zeros(b, 1, 3)], dim=1)
-        for idx in _jump_index(tuple(parents), rotmats.device):
+        for idx in _jump_index(parents, rotmats.device):
             ar, at = world_r[:, idx], world_t[:, idx]
             world_t = (ar @ world_t[..., None])[..., 0] + at
             world_r = ar @ world_r
         world_r, world_t = world_r[:, :j], world_t[:, :j]
-    elif method == "levels":
+    else:
         world_r = rotmats.new_empty(b, j, 3, 3)
         world_t = rest_joints.new_empty(b, j, 3)
         world_r[:, 0] = rotmats[:, 0]
         world_t[:, 0] = rest_joints[:, 0]
-        for js, ps in kinematic_levels(tuple(parents)):
+        for js, ps in kinematic_levels(parents):
             pr = world_r[:, ps]
             world_r[:, js] = pr @ rotmats[:, js]
             world_t[:, js] = (pr @ rel[:, js, :, None])[..., 0] + world_t[:, ps]
-    else:
-        raise ValueError(f"method must be 'auto', 'jump' or 'levels', not {method!r}")
     # the transform acting on rest-pose coordinates: x -> R_w x + (t_w - R_w j_rest)
     offset = world_t - (world_r @ rest_joints[..., None])[..., 0]
-    top = torch.cat([world_r, offset[..., None]], dim=-1)
-    if not homogeneous:
+    return world_t, world_r, torch.cat([world_r, offset[..., None]], dim=-1)
+
+
+#: Largest ``|R^T R - I|`` entry, in machine epsilons of the dtype, up to which the local
+#: rotations count as orthonormal for the closed-form gradient (rounding of a rotation built in
+#: float32 or float64 stays within a few epsilons).
+ORTHONORMAL_TOL_EPS = 1000.0
+
+
+@lru_cache(maxsize=64)
+def _tree_matrices(
+    parents: tuple[int, ...], dtype: torch.dtype, device: torch.device
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(J,J) subtree indicator ``D[j, d] = 1`` when ``d`` is ``j`` or below it, (J,J) child
+    indicator ``C[p, c] = 1`` when ``parents[c] == p``, and (J,) parent index with the root's
+    pointing at an appended identity (index ``J``)."""
+    j = len(parents)
+    sub = torch.eye(j, dtype=dtype)
+    child = torch.zeros(j, j, dtype=dtype)
+    for d in range(j - 1, 0, -1):  # parents[d] < d: every subtree is complete when it is read
+        sub[parents[d]] += sub[d]
+        child[parents[d], d] = 1.0
+    par = torch.tensor([j if p < 0 else p for p in parents])
+    return sub.to(device), child.to(device), par.to(device)
+
+
+class _ForwardKinematics(torch.autograd.Function):
+    """Forward kinematics with its gradient in closed form.
+
+    With world rotations ``W_j``, world translations ``t_j``, local rotations ``R_j`` (``W_j =
+    W_p R_j``, ``p`` the parent, ``W_p = I`` for the root) and the total gradients ``G_d`` on
+    ``W_d`` and ``g_d`` on ``t_d`` (the offset output ``t - W j_rest`` folded in), perturbing
+    ``R_j`` by ``δ`` moves every ``W_d`` below it by ``W_p δ W_j^T W_d`` and every ``t_d`` by
+    ``W_p δ W_j^T (t_d - t_j)``, so::
+
+        dL/dR_j   = W_p^T [ Σ_{d ⪰ j} (G_d W_d^T + g_d t_d^T) - (Σ_{d ⪰ j} g_d) t_j^T ] W_j
+        dL/drel_j = W_p^T Σ_{d ⪰ j} g_d,          rel_j = j_rest,j - j_rest,p
+
+    where ``d ⪰ j`` runs over ``j``'s subtree: one (J,J) product with the subtree indicator
+    for all joints at once, instead of a graph over every composition step. This uses
+    ``W_j^{-1} = W_j^T``: inputs whose ``R^T R`` is further than ``ORTHONORMAL_TOL_EPS``
+    machine epsilons from ``I`` (not rotations) are differentiated by the reference instead.
+    """
+
+    @staticmethod
+    def forward(ctx, rotmats, rest_joints, parents, method):  # noqa: D102
+        world_t, world_r, top = _compose(rotmats, rest_joints, parents, method)
+        ctx.parents, ctx.method = parents, method
+        gram = rotmats.transpose(-1, -2) @ rotmats - torch.eye(3, dtype=rotmats.dtype)
+        tol = ORTHONORMAL_TOL_EPS * torch.finfo(rotmats.dtype).eps
+        ctx.orthonormal = bool(gram.abs().max() <= tol) if gram.numel() else True
+        ctx.save_for_backward(rotmats, rest_joints, world_r, world_t)
         return world_t, top
-    bottom = top.new_tensor([0.0, 0.0, 0.0, 1.0]).expand(b, j, 1, 4)
-    return world_t, torch.cat([top, bottom], dim=-2)
+
+    @staticmethod
+    def backward(ctx, grad_t, grad_top):  # noqa: D102
+        rotmats, rest, world_r, world_t = ctx.saved_tensors
+        if torch.is_grad_enabled() or not ctx.orthonormal:  # second derivatives (create_graph)
+            return _reference_backward(ctx, rotmats, rest, grad_t, grad_top)  # or not rotations
+        b, j = rest.shape[:2]
+        sub, child, par = _tree_matrices(ctx.parents, world_r.dtype, world_r.device)
+        g_rot = grad_top[..., :3] if grad_top is not None else torch.zeros_like(world_r)
+        g_off = grad_top[..., 3] if grad_top is not None else torch.zeros_like(world_t)
+        g = g_off if grad_t is None else grad_t + g_off
+        g_rot = g_rot - g_off[..., :, None] * rest[..., None, :]
+        a = g_rot @ world_r.transpose(-1, -2) + g[..., :, None] * world_t[..., None, :]
+        s = torch.einsum("jd,bdf->bjf", sub, torch.cat([a.reshape(b, j, 9), g], dim=-1))
+        s_a, s_g = s[..., :9].reshape(b, j, 3, 3), s[..., 9:]
+        eye = torch.eye(3, dtype=world_r.dtype, device=world_r.device).expand(b, 1, 3, 3)
+        w_par_t = torch.cat([world_r, eye], dim=1)[:, par].transpose(-1, -2)  # W_p^T
+        d_rot = d_rest = None
+        if ctx.needs_input_grad[0]:
+            d_rot = w_par_t @ (s_a - s_g[..., :, None] * world_t[..., None, :]) @ world_r
+        if ctx.needs_input_grad[1]:
+            g_rel = (w_par_t @ s_g[..., None])[..., 0]
+            d_rel_direct = (world_r.transpose(-1, -2) @ g_off[..., None])[..., 0]
+            d_rest = g_rel - torch.einsum("pc,bcx->bpx", child, g_rel) - d_rel_direct
+        return d_rot, d_rest, None, None
+
+
+def _reference_backward(ctx, rotmats, rest, grad_t, grad_top):
+    """Gradients of :func:`_compose` by autograd, with a graph (for second derivatives)."""
+    with torch.enable_grad():
+        world_t, _, top = _compose(rotmats, rest, ctx.parents, ctx.method)
+        outs, grads = zip(
+            *[(o, g) for o, g in ((world_t, grad_t), (top, grad_top)) if g is not None],
+            strict=True,
+        )
+        ins = [x for x, need in zip((rotmats, rest), ctx.needs_input_grad[:2], strict=True) if need]
+        got = iter(torch.autograd.grad(outs, ins, grads, create_graph=True, allow_unused=True))
+    return (
+        next(got) if ctx.needs_input_grad[0] else None,
+        next(got) if ctx.needs_input_grad[1] else None,
+        None,
+        None,
+    )
 
 
 def skin(

@@ -115,6 +115,8 @@ class BodyModel(nn.Module):
         # homogeneous moments [M_kj; A_kj]: the 4th row is constant (shape/pose-independent)
         pad = lambda x: np.concatenate([x, np.zeros_like(x[:, :1])], axis=1)  # noqa: E731
         buf("pj", jj, torch.long)
+        buf("vids", vids, torch.long)  # the vertices the layout's keypoints use
+        buf("vwsub", wk)  # (K,V') their weights
         buf("pm0", np.concatenate([coef @ tpl, a[kk, jj][:, None]], axis=1))  # (P,4)
         buf("pmdirs", pad(np.einsum("pv,vcs->pcs", coef, sdirs)))  # (P,4,S)
         if data.posedirs is not None:
@@ -257,6 +259,9 @@ class BodyModel(nn.Module):
     def regress_keypoints(
         self, vertices: torch.Tensor, joints: torch.Tensor, layout: str
     ) -> torch.Tensor:
-        """(B,V,3), (B,J,3) posed body -> (B,K,3) keypoints of ``layout``."""
-        jw, vw = self._kp_buffers(layout)
-        return torch.einsum("kj,bjc->bkc", jw, joints) + torch.einsum("kv,bvc->bkc", vw, vertices)
+        """(B,V,3), (B,J,3) posed body -> (B,K,3) keypoints of ``layout`` (only the vertices
+        the layout uses are read)."""
+        jw, _ = self._kp_buffers(layout)
+        vids, vw = getattr(self, f"kp_{layout}_vids"), getattr(self, f"kp_{layout}_vwsub")
+        used = vertices.index_select(1, vids)
+        return torch.einsum("kj,bjc->bkc", jw, joints) + torch.einsum("kv,bvc->bkc", vw, used)

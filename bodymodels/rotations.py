@@ -22,9 +22,12 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from bodymodels.closed_form import closed_form_applies
+
 __all__ = [
     "canonical_axis_angle",
     "axis_angle_to_matrix",
+    "reference_axis_angle_to_matrix",
     "matrix_to_axis_angle",
     "rot6d_to_matrix",
     "matrix_to_rot6d",
@@ -51,12 +54,30 @@ def _skew(v: torch.Tensor) -> torch.Tensor:
 def axis_angle_to_matrix(axis_angle: torch.Tensor) -> torch.Tensor:
     """Rodrigues' formula.
 
+    The values are :func:`reference_axis_angle_to_matrix`'s bit for bit; the gradient is
+    computed in closed form (:class:`_Rodrigues`) instead of by an autograd graph over the
+    formula's operations. Second derivatives go through the reference by autograd.
+
     Args:
         axis_angle: (…,3) rotation vectors, radians.
 
     Returns:
         (…,3,3) rotation matrices. Smooth (and with finite gradients) at zero angle.
     """
+    if closed_form_applies(axis_angle):
+        return _Rodrigues.apply(axis_angle)
+    return _rodrigues(axis_angle)[0]
+
+
+def reference_axis_angle_to_matrix(axis_angle: torch.Tensor) -> torch.Tensor:
+    """:func:`axis_angle_to_matrix` differentiated by plain autograd (the reference its
+    closed-form gradient is tested against)."""
+    return _rodrigues(axis_angle)[0]
+
+
+def _rodrigues(axis_angle: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``R = I + a K + b K²`` with ``K = [r]_x``, ``a = sin θ / θ``, ``b = (1 - cos θ) / θ²``
+    (Taylor expansions below ``_SMALL_ANGLE``); returns ``R``, ``θ²`` (…,1) and ``b`` (…,1)."""
     theta2 = (axis_angle * axis_angle).sum(-1, keepdim=True)  # (…,1)
     small = theta2 < _SMALL_ANGLE**2
     theta2_safe = torch.where(small, torch.ones_like(theta2), theta2)
@@ -66,7 +87,52 @@ def axis_angle_to_matrix(axis_angle: torch.Tensor) -> torch.Tensor:
     b = torch.where(small, 0.5 - theta2 / 24, (1 - torch.cos(theta)) / theta2_safe)
     k = _skew(axis_angle)
     eye = torch.eye(3, dtype=axis_angle.dtype, device=axis_angle.device).expand_as(k)
-    return eye + a[..., None] * k + b[..., None] * (k @ k)
+    return eye + a[..., None] * k + b[..., None] * (k @ k), theta2, b
+
+
+#: θ² below which ``c = (θ - sin θ) / θ³`` (:class:`_Rodrigues`) is its Taylor series
+#: ``1/6 - θ²/120 + θ⁴/5040`` (the closed form cancels badly for small θ; the series'
+#: truncation error there is below 3e-11).
+_SERIES_THETA2 = 1e-2
+_SKEW_ENTRIES = [7, 2, 3]  # row-major flat indices of (2,1), (0,2), (1,0)
+
+
+class _Rodrigues(torch.autograd.Function):
+    """Rodrigues' formula with its gradient in closed form.
+
+    ``∂R/∂r_i = R [J_r e_i]_x`` with the right Jacobian of SO(3) ``J_r = I - b K + c K²``
+    (``K = [r]_x``, ``c = (θ - sin θ) / θ³``), so for an upstream gradient ``G`` on ``R``::
+
+        dL/dr = J_r^T ω = ω + b r × ω + c r × (r × ω),   ω = vee(R^T G - G^T R)
+
+    exact for any ``G`` (``vee`` reads ``(A₂₁, A₀₂, A₁₀)`` of the skew matrix ``A``).
+    """
+
+    @staticmethod
+    def forward(ctx, axis_angle):  # noqa: D102
+        rot, theta2, b = _rodrigues(axis_angle)
+        ctx.save_for_backward(axis_angle, rot, theta2, b)
+        return rot
+
+    @staticmethod
+    def backward(ctx, grad):  # noqa: D102
+        r, rot, theta2, b = ctx.saved_tensors
+        if torch.is_grad_enabled():  # create_graph=True: differentiate the reference instead
+            with torch.enable_grad():
+                ref = reference_axis_angle_to_matrix(r)
+                return torch.autograd.grad(ref, r, grad, create_graph=True)[0]
+        m = rot.transpose(-1, -2) @ grad
+        omega = (m - m.transpose(-1, -2)).flatten(-2)[..., _SKEW_ENTRIES]
+        series = theta2 < _SERIES_THETA2
+        t2 = torch.where(series, torch.ones_like(theta2), theta2)
+        theta = t2.sqrt()
+        c = torch.where(
+            series,
+            1 / 6 - theta2 / 120 + theta2 * theta2 / 5040,
+            (theta - torch.sin(theta)) / (theta * t2),
+        )
+        rw = torch.linalg.cross(r, omega)
+        return omega + b * rw + c * torch.linalg.cross(r, rw)
 
 
 def quaternion_to_matrix(q: torch.Tensor) -> torch.Tensor:

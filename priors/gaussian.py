@@ -166,15 +166,11 @@ class GaussianBank(nn.Module):
 
     def selected_mahalanobis(self, x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
         """(B,D), (B,) class per sample -> (B,) :meth:`class_mahalanobis` of each sample's
-        own class only (cheaper than scoring every class)."""
+        own class only (cheaper than scoring every class), with its gradient in closed form
+        (:class:`_SelectedMahalanobis`; a shape prior's energy, evaluated every fit
+        iteration)."""
         self._check_x(x)
-        diff = x[:, None, :].to(self.means.dtype) - self.means[idx]  # (B,K,D)
-        z = (self.whiten[idx] @ diff[..., None])[..., 0]
-        d2 = (z * z).sum(-1)  # (B,K)
-        if self.num_components == 1:
-            return d2[:, 0]
-        best = (0.5 * d2 + self.nll_const[idx]).argmin(-1, keepdim=True)
-        return d2.gather(-1, best)[:, 0]
+        return _SelectedMahalanobis.apply(x.to(self.means.dtype), idx, self)
 
     def component_nll(self, x: torch.Tensor) -> torch.Tensor:
         """(B,D) -> (B,C,K) per-component NLL including ``-log w_k`` (inf for padding)."""
@@ -206,6 +202,47 @@ class GaussianBank(nn.Module):
         return torch.logsumexp(-self.component_nll(x), dim=-1)
 
 
+class _SelectedMahalanobis(torch.autograd.Function):
+    """Each sample's squared Mahalanobis distance to the max-mixture component of its own
+    class, ``|W_k (x - mu_k)|²``, and its gradient ``2 W_k^T W_k (x - mu_k)``, computed
+    together without an autograd graph (the same value and gradient as
+    :meth:`GaussianBank.class_mahalanobis`'s through autograd, ties going to the first
+    component as ``torch.argmin``'s do)."""
+
+    @staticmethod
+    def forward(ctx, x, idx, bank):  # noqa: D102
+        diff = x[:, None, :] - bank.means[idx]  # (B,K,D)
+        whiten = bank.whiten[idx]  # (B,K,D,D)
+        z = (whiten @ diff[..., None])[..., 0]
+        d2 = (z * z).sum(-1)  # (B,K)
+        rows = torch.arange(x.shape[0], device=x.device)
+        if bank.num_components == 1:
+            best = torch.zeros_like(idx)
+        else:
+            best = (0.5 * d2 + bank.nll_const[idx]).argmin(-1)
+        zb = z[rows, best]  # (B,D)
+        ctx.save_for_backward(2.0 * (zb[:, None, :] @ whiten[rows, best])[:, 0])  # 2 z^T W
+        return d2[rows, best]
+
+    @staticmethod
+    def backward(ctx, grad):  # noqa: D102
+        first_order_only("GaussianBank.selected_mahalanobis", "GaussianBank.class_mahalanobis")
+        (g,) = ctx.saved_tensors
+        return grad[:, None] * g, None, None
+
+
+def first_class_nll_and_grad(bank: GaussianBank, x: torch.Tensor):
+    """(B,) class 0's max-mixture NLL ``min_k nll_k`` of (B,D) ``x`` (no graph) and (B,D) its
+    gradient ``W_k^T W_k (x - mu_k)`` at the winning component ``k`` (ties to the first)."""
+    k, d = bank.means.shape[1:]
+    rows = bank.whiten_rows[: k * d]  # class 0's W stacked (K*D, D)
+    z = torch.addmm(bank.neg_whiten_mean[: k * d], x, rows.T).view(-1, k, d)
+    nll = 0.5 * (z * z).sum(-1) + bank.nll_const[0]  # (B,K)
+    best = nll.argmin(-1)
+    idx = torch.arange(x.shape[0], device=x.device)
+    return nll[idx, best], (z[idx, best, None, :] @ bank.whiten[0, best])[:, 0]  # z^T W
+
+
 class _FirstClassNLL(torch.autograd.Function):
     """Class 0's max-mixture NLL ``min_k nll_k(x)`` and its gradient ``W_k^T W_k (x - mu_k)``
     of the winning component ``k``, computed together without an autograd graph (the same
@@ -214,14 +251,9 @@ class _FirstClassNLL(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, x, bank):  # noqa: D102
-        k, d = bank.means.shape[1:]
-        rows = bank.whiten_rows[: k * d]  # class 0's W stacked (K*D, D)
-        z = torch.addmm(bank.neg_whiten_mean[: k * d], x, rows.T).view(-1, k, d)
-        nll = 0.5 * (z * z).sum(-1) + bank.nll_const[0]  # (B,K)
-        best = nll.argmin(-1)
-        idx = torch.arange(x.shape[0], device=x.device)
-        ctx.save_for_backward((z[idx, best, None, :] @ bank.whiten[0, best])[:, 0])  # z^T W
-        return nll[idx, best]
+        nll, g = first_class_nll_and_grad(bank, x)
+        ctx.save_for_backward(g)
+        return nll
 
     @staticmethod
     def backward(ctx, grad):  # noqa: D102

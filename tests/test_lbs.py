@@ -1,5 +1,7 @@
 """LBS/FK: gradients in float64, and agreement with an independent slow reference."""
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -139,3 +141,110 @@ def test_helpers_shapes_and_sparse_regressor():
         torch.zeros(2, 2, dtype=torch.float64), torch.tensor(data.shapedirs)
     ).shape == (2, 12, 3)
     assert pose_features(torch.eye(3).expand(2, 4, 3, 3)).abs().max() == 0
+
+
+_TREES = {
+    "chain": [-1] + list(range(12)),
+    "branchy": [-1, 0, 1, 2, 0, 4, 5, 6, 7, 2, 9, 0, 11, 11, 13, 14, 15, 16, 17],
+}
+
+
+@pytest.mark.parametrize("tree", ["chain", "branchy", "builtin_quadruped", "builtin_human"])
+@pytest.mark.parametrize("method", ["levels", "jump"])
+@pytest.mark.parametrize("homogeneous", [True, False])
+def test_fk_closed_form_gradient_equals_autograd(tree, method, homogeneous):
+    """forward_kinematics' hand-written gradient (_ForwardKinematics) equals the reference's
+    autograd gradient for rotations and rest joints, taken together and one at a time; the
+    values are bit-identical, in float32 too."""
+    from bodymodels import load_model
+    from bodymodels.lbs import reference_forward_kinematics
+
+    parents = _TREES.get(tree) or [int(p) for p in load_model(tree).parents]
+    j = len(parents)
+    g = torch.Generator().manual_seed(3)
+    for dtype in (torch.float64, torch.float32):
+        aa = torch.randn(3, j, 3, generator=g, dtype=torch.float64).to(dtype)
+        rot = axis_angle_to_matrix(aa).requires_grad_(True)
+        rest = torch.randn(3, j, 3, generator=g, dtype=torch.float64).to(dtype)
+        rest.requires_grad_(True)
+        fast = forward_kinematics(rot, rest, parents, method, homogeneous)
+        slow = reference_forward_kinematics(rot, rest, parents, method, homogeneous)
+        assert all(torch.equal(a, b) for a, b in zip(fast, slow, strict=True))
+        if dtype == torch.float32:
+            continue
+        w = [torch.randn(x.shape, generator=g, dtype=dtype) for x in fast]
+        for ins in ((rot, rest), (rot,), (rest,)):
+            gf = torch.autograd.grad(
+                sum((o * k).sum() for o, k in zip(fast, w, strict=True)), ins, retain_graph=True
+            )
+            gs = torch.autograd.grad(
+                sum((o * k).sum() for o, k in zip(slow, w, strict=True)), ins, retain_graph=True
+            )
+            for a, b in zip(gf, gs, strict=True):
+                torch.testing.assert_close(a, b, rtol=1e-11, atol=1e-11)
+        # only the posed joints (no transforms) or only the transforms
+        (g1,) = torch.autograd.grad(fast[0].sum(), rot, retain_graph=True)
+        (g2,) = torch.autograd.grad(slow[0].sum(), rot, retain_graph=True)
+        torch.testing.assert_close(g1, g2, rtol=1e-11, atol=1e-11)
+
+
+def test_fk_gradients_of_matrices_off_the_rotation_group_and_second_derivatives():
+    """The closed form assumes W^-1 = W^T; inputs that are not rotations are differentiated by
+    the reference (gradcheck passes; with the orthonormality check disabled it fails, so the
+    check is what makes it pass), and second derivatives go through the reference."""
+    from torch.autograd.gradcheck import GradcheckError
+
+    import bodymodels.lbs as lbs_mod
+
+    parents = _TREES["branchy"]
+    g = torch.Generator().manual_seed(5)
+    rot = axis_angle_to_matrix(torch.randn(2, len(parents), 3, generator=g, dtype=torch.float64))
+    bent = 1.2 * rot + 0.1 * torch.randn(rot.shape, generator=g, dtype=torch.float64)
+    bent.requires_grad_(True)
+    rest = torch.randn(2, len(parents), 3, generator=g, dtype=torch.float64, requires_grad=True)
+
+    def fk(r, j):
+        return forward_kinematics(r, j, parents)
+
+    assert torch.autograd.gradcheck(fk, (bent, rest))
+    old = lbs_mod.ORTHONORMAL_TOL_EPS
+    try:
+        lbs_mod.ORTHONORMAL_TOL_EPS = math.inf
+        with pytest.raises(GradcheckError):
+            torch.autograd.gradcheck(fk, (bent, rest))
+    finally:
+        lbs_mod.ORTHONORMAL_TOL_EPS = old
+    at_rot = rot[:1].clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(fk, (at_rot, rest[:1]))  # every matrix direction
+    assert torch.autograd.gradgradcheck(fk, (at_rot, rest[:1]))
+
+
+@pytest.mark.filterwarnings("ignore:`torch.jit.script` is deprecated:DeprecationWarning")
+def test_closed_form_gradients_give_way_to_forward_mode_and_torch_func():
+    """Rodrigues' and forward kinematics' hand-written backward passes are reverse mode only:
+    forward-mode AD and torch.func transforms (jacrev, jacfwd, grad under vmap) take the
+    autograd reference and agree with it."""
+    from bodymodels.lbs import reference_forward_kinematics
+    from bodymodels.rotations import reference_axis_angle_to_matrix
+
+    g = torch.Generator().manual_seed(8)
+    x = torch.randn(4, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    fast, slow = axis_angle_to_matrix, reference_axis_angle_to_matrix
+    torch.testing.assert_close(torch.func.jacrev(fast)(x.detach()), torch.func.jacrev(slow)(x))
+    torch.testing.assert_close(torch.func.jacfwd(fast)(x), torch.func.jacfwd(slow)(x))
+    with torch.autograd.forward_ad.dual_level():
+        dual = torch.autograd.forward_ad.make_dual(x, torch.ones_like(x))
+        tf = torch.autograd.forward_ad.unpack_dual(fast(dual)).tangent
+        ts = torch.autograd.forward_ad.unpack_dual(slow(dual)).tangent
+    torch.testing.assert_close(tf, ts)
+    parents = _TREES["branchy"]
+    rot = axis_angle_to_matrix(torch.randn(3, len(parents), 3, generator=g, dtype=torch.float64))
+    rest = torch.randn(3, len(parents), 3, generator=g, dtype=torch.float64)
+
+    def energy(fk):
+        return lambda r, j: sum(o.square().sum() for o in fk(r[None], j[None], parents))
+
+    per_sample = torch.func.vmap(torch.func.grad(energy(forward_kinematics), argnums=(0, 1)))
+    ref = torch.func.vmap(torch.func.grad(energy(reference_forward_kinematics), argnums=(0, 1)))
+    for a, b in zip(per_sample(rot, rest), ref(rot, rest), strict=True):
+        torch.testing.assert_close(a, b)

@@ -132,3 +132,7 @@ def test_fast_keypoints_match_full_forward_builtin(spec):
     for layout in m.layouts:
         fast, _ = m.keypoints(layout, betas, pose, tr)
         assert torch.allclose(fast, full.keypoints(layout), atol=1e-10), layout
+        # regress_keypoints reads only the vertices the layout uses: the dense product
+        jw, vw = m._kp_buffers(layout)
+        dense = jw @ full.joints + vw @ full.vertices
+        torch.testing.assert_close(full.keypoints(layout), dense, rtol=1e-12, atol=1e-12)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 
 import numpy as np
@@ -337,3 +338,31 @@ def test_moment_mahalanobis_is_chi_square_for_class_draws():
     # a point between the two components is far from both, but inside the class as a whole
     mid = torch.tensor([[2.5, -1.5, 0.5]], dtype=torch.float64)
     assert mix.mahalanobis(mid, "dog").item() > 15 > mix.moment_mahalanobis(mid, "dog").item()
+
+
+def test_hard_selection_closed_form_equals_autograd_of_every_class_energy():
+    """The hard-class Mahalanobis energy (GaussianBank.selected_mahalanobis, a hand-written
+    gradient) equals class_mahalanobis' value and autograd gradient for one Gaussian and for
+    a mixture with a padding component, in float64 and float32; a second derivative raises."""
+    rng = np.random.default_rng(7)
+    covs = np.stack([[_spd(5, rng) for _ in range(3)] for _ in range(2)])
+    mix = ClassShapePrior(
+        ["a", "b"], rng.normal(size=(2, 3, 5)), covs,
+        weights=np.array([[0.3, 0.0, 0.7], [0.2, 0.3, 0.5]]), dtype=torch.float64,
+    )  # fmt: skip
+    for p in (_prior(), mix):
+        x = torch.tensor(rng.normal(size=(6, 5)), requires_grad=True)
+        labels = torch.tensor([0, 1, 1, 0, 1, 0])
+        fast = p(x, labels)
+        slow = p.class_mahalanobis(x).gather(1, labels[:, None])[:, 0]
+        torch.testing.assert_close(fast, slow, rtol=1e-12, atol=1e-12)
+        (gf,) = torch.autograd.grad(fast.sum(), x)
+        (gs,) = torch.autograd.grad(slow.sum(), x)
+        torch.testing.assert_close(gf, gs, rtol=1e-10, atol=1e-10)
+        assert torch.autograd.gradcheck(lambda b, lab=labels, pr=p: pr(b, lab), (x,))
+        p32 = copy.deepcopy(p).to(dtype=torch.float32)
+        torch.testing.assert_close(
+            p32(x.detach().float(), labels), fast.detach().float(), rtol=1e-5, atol=1e-4
+        )
+        with pytest.raises(RuntimeError, match="class_mahalanobis"):
+            torch.autograd.grad(p(x, labels).sum(), x, create_graph=True)

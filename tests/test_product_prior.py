@@ -105,3 +105,29 @@ def test_marginal_rotation_dtype_and_errors(factors):
     other = PosePrior([1], np.zeros((1, 3)), np.eye(3)[None], None, NJ + 1)
     with pytest.raises(ValueError, match="joints cannot be combined"):
         ProductPosePrior([a, other])
+
+
+def test_product_nll_closed_form_equals_factor_by_factor_autograd(factors):
+    """ProductPosePrior's NLL (one hand-written node for all factors, _ProductNLL) equals the
+    sum of its factors' energies bit for bit, values and gradients, matches the autograd
+    reference (reference_nll), and refuses second derivatives."""
+    a, b = factors
+    prod = ProductPosePrior([a, b])
+    x = torch.randn(5, NJ, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(9))
+    x.requires_grad_(True)
+    fast = prod(x)
+    by_factor = sum(f(x) for f in prod.factors)
+    assert torch.equal(fast, by_factor)
+    w = torch.linspace(0.5, 2.0, 5, dtype=torch.float64)
+    (g_fast,) = torch.autograd.grad((w * fast).sum(), x)
+    (g_fac,) = torch.autograd.grad((w * by_factor).sum(), x)
+    assert torch.equal(g_fast, g_fac)
+    ref = prod.reference_nll(x)
+    torch.testing.assert_close(fast, ref, rtol=1e-12, atol=1e-12)
+    (g_ref,) = torch.autograd.grad((w * ref).sum(), x)
+    torch.testing.assert_close(g_fast, g_ref, rtol=1e-10, atol=1e-10)
+    assert (g_fast[:, [0, 3]] == 0).all()  # joints no factor covers
+    with pytest.raises(RuntimeError, match="reference_nll"):
+        torch.autograd.grad(prod(x).sum(), x, create_graph=True)
+    flat = x.detach().reshape(5, -1)  # (B,3J) and matrices take the same path
+    torch.testing.assert_close(prod(flat), fast.detach())

@@ -89,3 +89,31 @@ def test_to_rotation_matrix_formats():
         assert torch.allclose(R.to_rotation_matrix(p, 4), m, atol=1e-12)
     with pytest.raises(ValueError, match="axis-angle"):
         R.to_rotation_matrix(torch.zeros(2, 5, 3), 4)
+
+
+@pytest.mark.parametrize("scale", [1e-7, 1e-4, 3e-3, 0.05, 0.099, 0.101, 0.5, 2.0, 3.1])
+def test_rodrigues_closed_form_gradient_equals_autograd(scale):
+    """axis_angle_to_matrix's hand-written gradient (_Rodrigues, the right Jacobian of SO(3))
+    equals the reference's autograd gradient at angles on both sides of the small-angle and
+    series switches; the values are bit-identical (float32 too); gradcheck on tiny inputs."""
+    g = torch.Generator().manual_seed(int(scale * 1e7) % 1000)
+    r = scale * torch.nn.functional.normalize(torch.randn(40, 3, generator=g), dim=-1)
+    r = (r * torch.rand(40, 1, generator=g).add(0.5)).requires_grad_(True)
+    up = torch.randn(40, 3, 3, generator=g)
+    fast, slow = R.axis_angle_to_matrix(r), R.reference_axis_angle_to_matrix(r)
+    assert torch.equal(fast, slow)
+    (g_fast,) = torch.autograd.grad((fast * up).sum(), r)
+    (g_slow,) = torch.autograd.grad((slow * up).sum(), r)
+    # the reference's own rounding: (θ cos θ - sin θ)/θ² cancels, ~eps/θ² relative in a term
+    # that is O(θ) of the whole
+    torch.testing.assert_close(g_fast, g_slow, rtol=1e-10, atol=1e-10)
+    assert torch.autograd.gradcheck(R.axis_angle_to_matrix, (r[:4],))
+    r32 = r.detach().float().requires_grad_(True)
+    assert torch.equal(R.axis_angle_to_matrix(r32), R.reference_axis_angle_to_matrix(r32))
+
+
+def test_rodrigues_second_derivatives_and_no_grad_path():
+    r = random_aa(3, seed=4).requires_grad_(True)
+    assert torch.autograd.gradgradcheck(R.axis_angle_to_matrix, (r,))
+    with torch.no_grad():
+        assert torch.equal(R.axis_angle_to_matrix(r), R.reference_axis_angle_to_matrix(r))
