@@ -265,7 +265,8 @@ class _ForwardKinematics(torch.autograd.Function):
     def forward(ctx, rotmats, rest_joints, parents, method):  # noqa: D102
         world_t, world_r, top = _compose(rotmats, rest_joints, parents, method)
         ctx.parents, ctx.method = parents, method
-        gram = rotmats.transpose(-1, -2) @ rotmats - torch.eye(3, dtype=rotmats.dtype)
+        gram = rotmats.transpose(-1, -2) @ rotmats
+        gram = gram - torch.eye(3, dtype=gram.dtype, device=gram.device)
         tol = ORTHONORMAL_TOL_EPS * torch.finfo(rotmats.dtype).eps
         ctx.orthonormal = bool(gram.abs().max() <= tol) if gram.numel() else True
         ctx.save_for_backward(rotmats, rest_joints, world_r, world_t)
