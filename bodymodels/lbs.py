@@ -257,8 +257,9 @@ class _ForwardKinematics(torch.autograd.Function):
 
     where ``d ⪰ j`` runs over ``j``'s subtree: one (J,J) product with the subtree indicator
     for all joints at once, instead of a graph over every composition step. This uses
-    ``W_j^{-1} = W_j^T``: inputs whose ``R^T R`` is further than ``ORTHONORMAL_TOL_EPS``
-    machine epsilons from ``I`` (not rotations) are differentiated by the reference instead.
+    ``W_j^{-1} = W_j^T``: samples whose ``R^T R`` is further than ``ORTHONORMAL_TOL_EPS``
+    machine epsilons from ``I`` (not rotations) are differentiated by the reference instead,
+    sample by sample, so the others' gradients do not depend on them.
     """
 
     @staticmethod
@@ -268,15 +269,16 @@ class _ForwardKinematics(torch.autograd.Function):
         gram = rotmats.transpose(-1, -2) @ rotmats
         gram = gram - torch.eye(3, dtype=gram.dtype, device=gram.device)
         tol = ORTHONORMAL_TOL_EPS * torch.finfo(rotmats.dtype).eps
-        ctx.orthonormal = bool(gram.abs().max() <= tol) if gram.numel() else True
+        off = gram.abs().flatten(1).amax(1) > tol if gram.numel() else gram.new_zeros(0, dtype=bool)
+        ctx.off_group = torch.nonzero(off).squeeze(1) if bool(off.any()) else None  # (n,) rows
         ctx.save_for_backward(rotmats, rest_joints, world_r, world_t)
         return world_t, top
 
     @staticmethod
     def backward(ctx, grad_t, grad_top):  # noqa: D102
         rotmats, rest, world_r, world_t = ctx.saved_tensors
-        if torch.is_grad_enabled() or not ctx.orthonormal:  # second derivatives (create_graph)
-            return _reference_backward(ctx, rotmats, rest, grad_t, grad_top)  # or not rotations
+        if torch.is_grad_enabled():  # second derivatives (create_graph): the reference's
+            return _reference_backward(ctx, rotmats, rest, grad_t, grad_top)
         b, j = rest.shape[:2]
         sub, child, par = _tree_matrices(ctx.parents, world_r.dtype, world_r.device)
         g_rot = grad_top[..., :3] if grad_top is not None else torch.zeros_like(world_r)
@@ -295,6 +297,16 @@ class _ForwardKinematics(torch.autograd.Function):
             g_rel = (w_par_t @ s_g[..., None])[..., 0]
             d_rel_direct = (world_r.transpose(-1, -2) @ g_off[..., None])[..., 0]
             d_rest = g_rel - torch.einsum("pc,bcx->bpx", child, g_rel) - d_rel_direct
+        rows = ctx.off_group
+        if rows is not None:  # samples whose matrices are not rotations: the reference's
+            sel = [None if t is None else t.index_select(0, rows) for t in (grad_t, grad_top)]
+            leaves = [
+                x[rows].detach().requires_grad_(need)
+                for x, need in zip((rotmats, rest), ctx.needs_input_grad[:2], strict=True)
+            ]
+            ref = _reference_backward(ctx, *leaves, *sel)
+            d_rot = None if d_rot is None else d_rot.index_copy(0, rows, ref[0])
+            d_rest = None if d_rest is None else d_rest.index_copy(0, rows, ref[1])
         return d_rot, d_rest, None, None
 
 

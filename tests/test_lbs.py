@@ -207,6 +207,15 @@ def test_fk_gradients_of_matrices_off_the_rotation_group_and_second_derivatives(
         return forward_kinematics(r, j, parents)
 
     assert torch.autograd.gradcheck(fk, (bent, rest))
+    # a rotation batched with a non-rotation: its gradient is the one it has alone
+    mixed = torch.cat([rot[:1], bent[1:].detach()]).requires_grad_(True)
+    w = [torch.randn(x.shape, generator=g, dtype=torch.float64) for x in fk(mixed, rest)]
+    loss = lambda r, j: sum((o * k[: r.shape[0]]).sum() for o, k in zip(fk(r, j), w, strict=True))  # noqa: E731
+    together = torch.autograd.grad(loss(mixed, rest), (mixed, rest))
+    alone = rot[:1].clone().requires_grad_(True)
+    by_itself = torch.autograd.grad(loss(alone, rest[:1]), (alone, rest))
+    assert torch.equal(together[0][0], by_itself[0][0])
+    assert torch.equal(together[1][0], by_itself[1][0])
     old = lbs_mod.ORTHONORMAL_TOL_EPS
     try:
         lbs_mod.ORTHONORMAL_TOL_EPS = math.inf
