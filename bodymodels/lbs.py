@@ -266,11 +266,6 @@ class _ForwardKinematics(torch.autograd.Function):
     def forward(ctx, rotmats, rest_joints, parents, method):  # noqa: D102
         world_t, world_r, top = _compose(rotmats, rest_joints, parents, method)
         ctx.parents, ctx.method = parents, method
-        gram = rotmats.transpose(-1, -2) @ rotmats
-        gram = gram - torch.eye(3, dtype=gram.dtype, device=gram.device)
-        tol = ORTHONORMAL_TOL_EPS * torch.finfo(rotmats.dtype).eps
-        off = gram.abs().flatten(1).amax(1) > tol if gram.numel() else gram.new_zeros(0, dtype=bool)
-        ctx.off_group = torch.nonzero(off).squeeze(1) if bool(off.any()) else None  # (n,) rows
         ctx.save_for_backward(rotmats, rest_joints, world_r, world_t)
         return world_t, top
 
@@ -297,8 +292,8 @@ class _ForwardKinematics(torch.autograd.Function):
             g_rel = (w_par_t @ s_g[..., None])[..., 0]
             d_rel_direct = (world_r.transpose(-1, -2) @ g_off[..., None])[..., 0]
             d_rest = g_rel - torch.einsum("pc,bcx->bpx", child, g_rel) - d_rel_direct
-        rows = ctx.off_group
-        if rows is not None:  # samples whose matrices are not rotations: the reference's
+        rows = _not_rotations(rotmats)
+        if rows.numel():  # samples whose matrices are not rotations: the reference's
             sel = [None if t is None else t.index_select(0, rows) for t in (grad_t, grad_top)]
             leaves = [
                 x[rows].detach().requires_grad_(need)
@@ -308,6 +303,15 @@ class _ForwardKinematics(torch.autograd.Function):
             d_rot = None if d_rot is None else d_rot.index_copy(0, rows, ref[0])
             d_rest = None if d_rest is None else d_rest.index_copy(0, rows, ref[1])
         return d_rot, d_rest, None, None
+
+
+def _not_rotations(rotmats: torch.Tensor) -> torch.Tensor:
+    """(n,) the samples of (B,J,3,3) ``rotmats`` with an entry of ``R^T R - I`` beyond
+    ``ORTHONORMAL_TOL_EPS`` machine epsilons."""
+    gram = rotmats.transpose(-1, -2) @ rotmats
+    gram = gram - torch.eye(3, dtype=gram.dtype, device=gram.device)
+    tol = ORTHONORMAL_TOL_EPS * torch.finfo(rotmats.dtype).eps
+    return torch.nonzero(gram.abs().flatten(1).amax(1) > tol).squeeze(1)
 
 
 def _reference_backward(ctx, rotmats, rest, grad_t, grad_top):

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from priors.closed_form import first_order_only
+from priors.closed_form import energy_with_gradient
 
 __all__ = ["GaussianBank", "factorise_covariances"]
 
@@ -167,10 +167,15 @@ class GaussianBank(nn.Module):
     def selected_mahalanobis(self, x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
         """(B,D), (B,) class per sample -> (B,) :meth:`class_mahalanobis` of each sample's
         own class only (cheaper than scoring every class), with its gradient in closed form
-        (:class:`_SelectedMahalanobis`; a shape prior's energy, evaluated every fit
-        iteration)."""
+        (``priors.closed_form.energy_with_gradient``; a shape prior's energy, evaluated every
+        fit iteration; the same value and gradient as :meth:`class_mahalanobis` by autograd)."""
         self._check_x(x)
-        return _SelectedMahalanobis.apply(x.to(self.means.dtype), idx, self)
+        return energy_with_gradient(
+            x.to(self.means.dtype),
+            lambda v: _selected_mahalanobis_and_grad(self, v, idx),
+            "GaussianBank.selected_mahalanobis",
+            "GaussianBank.class_mahalanobis",
+        )
 
     def component_nll(self, x: torch.Tensor) -> torch.Tensor:
         """(B,D) -> (B,C,K) per-component NLL including ``-log w_k`` (inf for padding)."""
@@ -178,9 +183,15 @@ class GaussianBank(nn.Module):
 
     def first_class_nll(self, x: torch.Tensor) -> torch.Tensor:
         """(B,D) -> (B,) :meth:`class_nll` of class 0 alone, with its gradient in closed form
-        (:class:`_FirstClassNLL`; a pose prior's energy, evaluated every fit iteration)."""
+        (``priors.closed_form.energy_with_gradient``; a pose prior's energy, evaluated every
+        fit iteration; the same value and gradient as :meth:`class_nll` by autograd)."""
         self._check_x(x)
-        return _FirstClassNLL.apply(x.to(self.means.dtype), self)
+        return energy_with_gradient(
+            x.to(self.means.dtype),
+            lambda v: first_class_nll_and_grad(self, v),
+            "GaussianBank.first_class_nll",
+            "GaussianBank.class_nll",
+        )
 
     def class_nll(self, x: torch.Tensor) -> torch.Tensor:
         """(B,D) -> (B,C) max-mixture NLL ``min_k nll_k`` per class (exact NLL when K=1)."""
@@ -202,33 +213,21 @@ class GaussianBank(nn.Module):
         return torch.logsumexp(-self.component_nll(x), dim=-1)
 
 
-class _SelectedMahalanobis(torch.autograd.Function):
-    """Each sample's squared Mahalanobis distance to the max-mixture component of its own
-    class, ``|W_k (x - mu_k)|²``, and its gradient ``2 W_k^T W_k (x - mu_k)``, computed
-    together without an autograd graph (the same value and gradient as
-    :meth:`GaussianBank.class_mahalanobis`'s through autograd, ties going to the first
-    component as ``torch.argmin``'s do)."""
-
-    @staticmethod
-    def forward(ctx, x, idx, bank):  # noqa: D102
-        diff = x[:, None, :] - bank.means[idx]  # (B,K,D)
-        whiten = bank.whiten[idx]  # (B,K,D,D)
-        z = (whiten @ diff[..., None])[..., 0]
-        d2 = (z * z).sum(-1)  # (B,K)
-        rows = torch.arange(x.shape[0], device=x.device)
-        if bank.num_components == 1:
-            best = torch.zeros_like(idx)
-        else:
-            best = (0.5 * d2 + bank.nll_const[idx]).argmin(-1)
-        zb = z[rows, best]  # (B,D)
-        ctx.save_for_backward(2.0 * (zb[:, None, :] @ whiten[rows, best])[:, 0])  # 2 z^T W
-        return d2[rows, best]
-
-    @staticmethod
-    def backward(ctx, grad):  # noqa: D102
-        first_order_only("GaussianBank.selected_mahalanobis", "GaussianBank.class_mahalanobis")
-        (g,) = ctx.saved_tensors
-        return grad[:, None] * g, None, None
+def _selected_mahalanobis_and_grad(bank: GaussianBank, x: torch.Tensor, idx: torch.Tensor):
+    """(B,) each sample's squared Mahalanobis distance ``|W_k (x - mu_k)|²`` to the
+    max-mixture component ``k`` of its own class ``idx`` (ties to the first component, as
+    ``torch.argmin``'s) and (B,D) its gradient ``2 W_k^T W_k (x - mu_k)``."""
+    diff = x[:, None, :] - bank.means[idx]  # (B,K,D)
+    whiten = bank.whiten[idx]  # (B,K,D,D)
+    z = (whiten @ diff[..., None])[..., 0]
+    d2 = (z * z).sum(-1)  # (B,K)
+    rows = torch.arange(x.shape[0], device=x.device)
+    if bank.num_components == 1:
+        best = torch.zeros_like(idx)
+    else:
+        best = (0.5 * d2 + bank.nll_const[idx]).argmin(-1)
+    zb = z[rows, best]  # (B,D)
+    return d2[rows, best], 2.0 * (zb[:, None, :] @ whiten[rows, best])[:, 0]  # 2 z^T W
 
 
 def first_class_nll_and_grad(bank: GaussianBank, x: torch.Tensor):
@@ -241,22 +240,3 @@ def first_class_nll_and_grad(bank: GaussianBank, x: torch.Tensor):
     best = nll.argmin(-1)
     idx = torch.arange(x.shape[0], device=x.device)
     return nll[idx, best], (z[idx, best, None, :] @ bank.whiten[0, best])[:, 0]  # z^T W
-
-
-class _FirstClassNLL(torch.autograd.Function):
-    """Class 0's max-mixture NLL ``min_k nll_k(x)`` and its gradient ``W_k^T W_k (x - mu_k)``
-    of the winning component ``k``, computed together without an autograd graph (the same
-    value and gradient as :meth:`GaussianBank.class_nll`'s through autograd, ties going to the
-    first component as ``torch.min``'s do)."""
-
-    @staticmethod
-    def forward(ctx, x, bank):  # noqa: D102
-        nll, g = first_class_nll_and_grad(bank, x)
-        ctx.save_for_backward(g)
-        return nll
-
-    @staticmethod
-    def backward(ctx, grad):  # noqa: D102
-        first_order_only("GaussianBank.first_class_nll", "GaussianBank.class_nll")
-        (g,) = ctx.saved_tensors
-        return grad[:, None] * g, None

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from bodymodels.rotations import matrix_to_axis_angle
-from priors.closed_form import first_order_only
+from priors.closed_form import energy_with_gradient
 from priors.gaussian import GaussianBank, first_class_nll_and_grad
 
 __all__ = [
@@ -267,7 +267,8 @@ class ProductPosePrior(torch.nn.Module):
 
     def forward(self, pose: torch.Tensor, energy: str = "nll") -> torch.Tensor:
         """(B,) the sum of the factors' energies (see :meth:`PosePrior.forward`); the NLL's
-        gradient in closed form, all factors at once (:class:`_ProductNLL`)."""
+        gradient in closed form, all factors in one node
+        (``priors.closed_form.energy_with_gradient``)."""
         if energy != "nll":
             return sum(f(pose, energy=energy) for f in self.factors)
         aa = pose_to_axis_angle(pose)
@@ -275,7 +276,13 @@ class ProductPosePrior(torch.nn.Module):
             raise ValueError(
                 f"pose has {aa.shape[1]} joints, the prior's model has {self.num_model_joints}"
             )
-        return _ProductNLL.apply(aa.to(self.dtype), tuple(self.factors))
+        factors = tuple(self.factors)
+        return energy_with_gradient(
+            aa.to(self.dtype),
+            lambda v: _product_nll_and_grad(factors, v),
+            "ProductPosePrior (energy='nll')",
+            "ProductPosePrior.reference_nll",
+        )
 
     def reference_nll(self, pose: torch.Tensor) -> torch.Tensor:
         """(B,) :meth:`forward`'s NLL through each factor's :meth:`GaussianBank.class_nll` by
@@ -334,26 +341,15 @@ def combine_pose_priors(
     return ProductPosePrior([base.marginal(rest), part])
 
 
-class _ProductNLL(torch.autograd.Function):
-    """The factors' summed max-mixture NLL of (B,J,3) axis-angle and its gradient, each
-    factor's ``W_k^T W_k (x - mu_k)`` put on its own joints (the factors never overlap), in one
-    node instead of an autograd graph per factor (values and gradients bit-identical to
-    summing :meth:`PosePrior.forward` over the factors)."""
-
-    @staticmethod
-    def forward(ctx, aa, factors):  # noqa: D102
-        b = aa.shape[0]
-        grad = torch.zeros_like(aa)
-        total = 0
-        for f in factors:
-            nll, g = first_class_nll_and_grad(f, aa[:, f.joint_index].reshape(b, -1))
-            total = total + nll
-            grad[:, f.joint_index] = g.view(b, -1, 3)
-        ctx.save_for_backward(grad)
-        return total
-
-    @staticmethod
-    def backward(ctx, grad_out):  # noqa: D102
-        first_order_only("ProductPosePrior (energy='nll')", "ProductPosePrior.reference_nll")
-        (grad,) = ctx.saved_tensors
-        return grad_out[:, None, None] * grad, None
+def _product_nll_and_grad(factors, aa: torch.Tensor):
+    """(B,) the factors' summed max-mixture NLL of (B,J,3) axis-angle and (B,J,3) its
+    gradient, each factor's ``W_k^T W_k (x - mu_k)`` on its own joints (the factors never
+    overlap): values and gradients bit-identical to summing :meth:`PosePrior.forward`."""
+    b = aa.shape[0]
+    grad = torch.zeros_like(aa)
+    total = 0
+    for f in factors:
+        nll, g = first_class_nll_and_grad(f, aa[:, f.joint_index].reshape(b, -1))
+        total = total + nll
+        grad[:, f.joint_index] = g.view(b, -1, 3)
+    return total, grad

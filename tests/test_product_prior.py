@@ -108,7 +108,7 @@ def test_marginal_rotation_dtype_and_errors(factors):
 
 
 def test_product_nll_closed_form_equals_factor_by_factor_autograd(factors):
-    """ProductPosePrior's NLL (one hand-written node for all factors, _ProductNLL) equals the
+    """ProductPosePrior's NLL (one hand-written node for all factors) equals the
     sum of its factors' energies bit for bit, values and gradients, matches the autograd
     reference (reference_nll), and refuses second derivatives."""
     a, b = factors
